@@ -1,0 +1,1 @@
+"""The recording format: the contract between the capture daemon and the trainer."""

@@ -1,0 +1,21 @@
+"""Exceptions of the recordings package: one root, typed children."""
+
+
+class RecordingError(Exception):
+    """Root of every error raised by :mod:`recordings`."""
+
+
+class NotMcapError(RecordingError):
+    """The file is not an MCAP file."""
+
+
+class FormatError(RecordingError):
+    """The file is MCAP but not a topo-nbv recording (or of an unsupported version)."""
+
+
+class WriterError(RecordingError):
+    """Writing failed (disk full, permission denied, file exists, ...)."""
+
+
+class CorruptRecordingError(RecordingError):
+    """A CRC or structural check failed."""
