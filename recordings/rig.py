@@ -119,7 +119,7 @@ class RigGeometry:
 
     def object_centre_camera_m(self) -> NDArray[np.float64]:
         """Object centre (rig origin) in camera coordinates, metres."""
-        return np.asarray(np.linalg.inv(self.rig_from_camera())[:3, 3])
+        return np.asarray(np.linalg.inv(self.rig_from_camera())[:3, 3], dtype=np.float64)
 
     @staticmethod
     def _axis_rot(axis: AxisConvention, ticks: float) -> NDArray[np.float64]:
@@ -155,7 +155,9 @@ class RigGeometry:
             raise RigGeometryError(f"rig geometry metadata is not JSON: {exc}") from exc
 
 
-def transform_points(T: NDArray[np.float64], points: NDArray[np.floating[Any]]) -> NDArray[np.float64]:
+def transform_points(
+    T: NDArray[np.float64], points: NDArray[np.floating[Any]]
+) -> NDArray[np.float64]:
     """Apply a 4x4 homogeneous transform to an (N, 3) array."""
     pts = np.asarray(points, dtype=np.float64)
     return np.asarray(pts @ T[:3, :3].T + T[:3, 3])
