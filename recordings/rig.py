@@ -115,7 +115,8 @@ class RigGeometry:
 
     def camera_from_object(self, yaw_ticks: float, pitch_ticks: float) -> NDArray[np.float64]:
         """Inverse of :meth:`object_from_camera` (used to render the object)."""
-        return np.linalg.inv(self.object_from_camera(yaw_ticks, pitch_ticks))
+        T = np.linalg.inv(self.object_from_camera(yaw_ticks, pitch_ticks))
+        return np.asarray(T, dtype=np.float64)
 
     def object_centre_camera_m(self) -> NDArray[np.float64]:
         """Object centre (rig origin) in camera coordinates, metres."""
