@@ -1,0 +1,221 @@
+"""The pose schedule: which (yaw, pitch) goal the capture loop visits at each index.
+
+A schedule is a pure function of ``(seed, index)``: no generator state is carried from
+one pose to the next, so a resumed session visits exactly the poses an uninterrupted
+run would have visited, whatever index it restarts at.
+
+The random draws come from a counter-based generator: ``blake2b(seed, stream, index,
+draw)`` gives 128 uniform bits per draw, reduced to an integer range by a modulo whose
+bias is below 2**-100. This is independent of numpy's bit-generator and sampling
+algorithms, so the schedule stays the same across library versions.
+
+Two schedules:
+
+* ``uniform``: yaw uniform over its motor range (0..4095), pitch uniform over its
+  configured limits (1024..3072 by default), like the original release.
+* ``stratified``: indices come in blocks of ``n_yaw * n_pitch`` (20 x 10 = 200); within
+  a block every bucket is visited exactly once, in a seeded random order, at a pose
+  drawn uniformly inside that bucket. After the first 200 captures every bucket has one,
+  and the marginal distribution is still uniform over the ranges (up to the integer
+  bucket edges).
+
+Buckets are defined by angle, as the trainer's action grid does: yaw buckets split the
+full turn into ``n_yaw`` equal arcs starting at the yaw minimum, pitch buckets split the
+pitch limits into ``n_pitch`` equal intervals.
+"""
+
+from __future__ import annotations
+
+import enum
+import hashlib
+import struct
+from dataclasses import dataclass
+from functools import lru_cache
+
+from daemon.errors import ConfigError
+from recordings.rig import RigGeometry
+
+GENERATOR_NAME = "blake2b-counter-v1"
+
+# Independent streams of the counter-based generator.
+_STREAM_YAW = 1
+_STREAM_PITCH = 2
+_STREAM_PERMUTATION = 3
+
+
+class ScheduleKind(enum.Enum):
+    UNIFORM = "uniform"
+    STRATIFIED = "stratified"
+
+
+@dataclass(frozen=True)
+class Pose:
+    """A goal pose of the manipulator, in encoder ticks."""
+
+    yaw_ticks: int
+    pitch_ticks: int
+
+
+@dataclass(frozen=True)
+class PoseSpace:
+    """The reachable goal ranges (inclusive) and the bucket grid over them."""
+
+    yaw_min_ticks: int = 0
+    yaw_max_ticks: int = 4095
+    pitch_min_ticks: int = 1024
+    pitch_max_ticks: int = 3072
+    ticks_per_rev: int = 4096
+    n_yaw: int = 20
+    n_pitch: int = 10
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.yaw_min_ticks <= self.yaw_max_ticks:
+            raise ConfigError(
+                f"yaw range {self.yaw_min_ticks}..{self.yaw_max_ticks} is empty or negative"
+            )
+        if not 0 <= self.pitch_min_ticks < self.pitch_max_ticks:
+            raise ConfigError(
+                f"pitch range {self.pitch_min_ticks}..{self.pitch_max_ticks} is empty or negative"
+            )
+        if self.n_yaw < 1 or self.n_pitch < 1:
+            raise ConfigError(f"bucket counts must be >= 1, got {self.n_yaw} x {self.n_pitch}")
+        if self.ticks_per_rev < 1:
+            raise ConfigError(f"ticks_per_rev must be >= 1, got {self.ticks_per_rev}")
+
+    @classmethod
+    def from_rig(cls, rig: RigGeometry, n_yaw: int = 20, n_pitch: int = 10) -> PoseSpace:
+        """The motor ranges recorded in the rig geometry (the configured limits)."""
+        return cls(
+            yaw_min_ticks=rig.yaw.min_ticks,
+            yaw_max_ticks=rig.yaw.max_ticks,
+            pitch_min_ticks=rig.pitch.min_ticks,
+            pitch_max_ticks=rig.pitch.max_ticks,
+            ticks_per_rev=rig.yaw.ticks_per_rev,
+            n_yaw=n_yaw,
+            n_pitch=n_pitch,
+        )
+
+    @property
+    def n_buckets(self) -> int:
+        return self.n_yaw * self.n_pitch
+
+    # --------------------------------------------------------------- bucketing
+    def yaw_bucket(self, yaw_ticks: int) -> int:
+        """Yaw bucket by angle: equal arcs of the full turn, starting at the yaw minimum."""
+        rel = (yaw_ticks - self.yaw_min_ticks) % self.ticks_per_rev
+        return min(rel * self.n_yaw // self.ticks_per_rev, self.n_yaw - 1)
+
+    def pitch_bucket(self, pitch_ticks: int) -> int | None:
+        """Pitch bucket: equal intervals of the limits; None outside the limits."""
+        if not self.pitch_min_ticks <= pitch_ticks <= self.pitch_max_ticks:
+            return None
+        span = self.pitch_max_ticks - self.pitch_min_ticks
+        return min((pitch_ticks - self.pitch_min_ticks) * self.n_pitch // span, self.n_pitch - 1)
+
+    def bucket_of(self, yaw_ticks: int, pitch_ticks: int) -> int | None:
+        """Yaw-major bucket index ``n_pitch * yaw_bucket + pitch_bucket`` (None: off limits)."""
+        pj = self.pitch_bucket(pitch_ticks)
+        if pj is None:
+            return None
+        return self.n_pitch * self.yaw_bucket(yaw_ticks) + pj
+
+    def yaw_bucket_ticks(self, yi: int) -> tuple[int, int]:
+        """Inclusive goal-tick range of yaw bucket ``yi`` inside the yaw motor range.
+
+        Ticks are relative to the yaw minimum and wrap around the turn; a bucket whose
+        arc lies partly beyond the motor range (when the range is not a full turn) is
+        clipped to it. Returns (lo, hi) with lo <= hi, or raises when the bucket holds
+        no reachable tick.
+        """
+        lo_rel = -(-yi * self.ticks_per_rev // self.n_yaw)  # ceil
+        hi_rel = -(-(yi + 1) * self.ticks_per_rev // self.n_yaw) - 1
+        span = self.yaw_max_ticks - self.yaw_min_ticks
+        hi_rel = min(hi_rel, span)
+        if lo_rel > hi_rel:
+            raise ConfigError(f"yaw bucket {yi} holds no tick of the range "
+                              f"{self.yaw_min_ticks}..{self.yaw_max_ticks}")
+        return self.yaw_min_ticks + lo_rel, self.yaw_min_ticks + hi_rel
+
+    def pitch_bucket_ticks(self, pj: int) -> tuple[int, int]:
+        """Inclusive goal-tick range of pitch bucket ``pj``."""
+        span = self.pitch_max_ticks - self.pitch_min_ticks
+        lo = -(-pj * span // self.n_pitch)
+        hi = self.pitch_max_ticks - self.pitch_min_ticks if pj == self.n_pitch - 1 else (
+            -(-(pj + 1) * span // self.n_pitch) - 1
+        )
+        if lo > hi:
+            raise ConfigError(f"pitch bucket {pj} holds no tick of the range "
+                              f"{self.pitch_min_ticks}..{self.pitch_max_ticks}")
+        return self.pitch_min_ticks + lo, self.pitch_min_ticks + hi
+
+
+def _draw(seed: int, stream: int, index: int, k: int, n: int) -> int:
+    """Uniform integer in [0, n) from the counter-based generator (pure)."""
+    key = struct.pack("<QQQQ", seed & 0xFFFFFFFFFFFFFFFF, stream, index, k)
+    value = int.from_bytes(hashlib.blake2b(key, digest_size=16).digest(), "little")
+    return value % n
+
+
+@dataclass(frozen=True)
+class PoseSchedule:
+    """Goal pose at each index, a pure function of ``(seed, index)``."""
+
+    seed: int
+    kind: ScheduleKind = ScheduleKind.UNIFORM
+    space: PoseSpace = PoseSpace()
+
+    def __post_init__(self) -> None:
+        if self.seed < 0:
+            raise ConfigError(f"seed must be >= 0, got {self.seed}")
+
+    @property
+    def name(self) -> str:
+        return self.kind.value
+
+    def pose(self, index: int) -> Pose:
+        if index < 0:
+            raise ValueError(f"pose index must be >= 0, got {index}")
+        if self.kind is ScheduleKind.UNIFORM:
+            return uniform_pose(self.seed, index, self.space)
+        return stratified_pose(self.seed, index, self.space)
+
+    def poses(self, start: int, stop: int) -> list[Pose]:
+        return [self.pose(i) for i in range(start, stop)]
+
+    def bucket(self, index: int) -> int | None:
+        p = self.pose(index)
+        return self.space.bucket_of(p.yaw_ticks, p.pitch_ticks)
+
+
+def uniform_pose(seed: int, index: int, space: PoseSpace) -> Pose:
+    """Yaw and pitch independently uniform over their inclusive tick ranges."""
+    yaw = space.yaw_min_ticks + _draw(
+        seed, _STREAM_YAW, index, 0, space.yaw_max_ticks - space.yaw_min_ticks + 1
+    )
+    pitch = space.pitch_min_ticks + _draw(
+        seed, _STREAM_PITCH, index, 0, space.pitch_max_ticks - space.pitch_min_ticks + 1
+    )
+    return Pose(yaw, pitch)
+
+
+@lru_cache(maxsize=8)
+def _block_permutation(seed: int, block: int, n: int) -> tuple[int, ...]:
+    """Seeded Fisher-Yates permutation of range(n) for one block (pure, cached)."""
+    perm = list(range(n))
+    for i in range(n - 1, 0, -1):
+        j = _draw(seed, _STREAM_PERMUTATION, block, i, i + 1)
+        perm[i], perm[j] = perm[j], perm[i]
+    return tuple(perm)
+
+
+def stratified_pose(seed: int, index: int, space: PoseSpace) -> Pose:
+    """Each block of ``n_buckets`` indices visits every bucket once, in seeded order."""
+    block, slot = divmod(index, space.n_buckets)
+    bucket = _block_permutation(seed, block, space.n_buckets)[slot]
+    yi, pj = divmod(bucket, space.n_pitch)
+    ylo, yhi = space.yaw_bucket_ticks(yi)
+    plo, phi = space.pitch_bucket_ticks(pj)
+    yaw = ylo + _draw(seed, _STREAM_YAW, index, 0, yhi - ylo + 1)
+    pitch = plo + _draw(seed, _STREAM_PITCH, index, 0, phi - plo + 1)
+    return Pose(yaw, pitch)
+
