@@ -21,11 +21,13 @@ if [ ! -x "$VENV/bin/python" ]; then
   echo "bootstrap: creating $VENV"
   "$PYTHON" -m venv "$VENV"
 fi
-"$VENV/bin/python" -m pip install -q --upgrade pip
+# pip's notes about this machine's unused local index paths are noise: filter them.
+quiet() { "$@" 2>&1 | { grep -v "^WARNING: Location 'file:" || true; }; return "${PIPESTATUS[0]}"; }
+quiet "$VENV/bin/python" -m pip install -q --upgrade pip
 # torch first, pinned: an unpinned torch pulls a multi-GB CUDA build.
 if ! "$VENV/bin/python" -c 'import torch, sys; sys.exit(0 if torch.__version__.startswith("2.13.0") else 1)' 2>/dev/null; then
   echo "bootstrap: installing torch==2.13.0 (CPU)"
-  "$VENV/bin/python" -m pip install -q torch==2.13.0
+  quiet "$VENV/bin/python" -m pip install -q torch==2.13.0
 fi
 echo "bootstrap: installing topo-nbv[dev]"
-"$VENV/bin/python" -m pip install -q -e '.[dev]'
+quiet "$VENV/bin/python" -m pip install -q -e '.[dev]'
