@@ -1,0 +1,241 @@
+"""Register access over dynamixel-sdk with a bounded retry budget and typed errors.
+
+Every SDK call returns (value, comm_result, error) and never retries. Here a failed
+transaction (timeout, corrupt reply, a CRC error reported by the motor) is retried up to
+``retries`` times, then raises :class:`MotorCommError`. A status error (access, data range,
+...) is not retried: it raises :class:`MotorCommandError`. The hardware-alert bit (bit 7 of
+the error byte) is not an error of the transaction: the motor ID is recorded in
+:attr:`BusIO.alerts` for the caller to act on (read Hardware Error Status, reboot).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, TypeVar
+
+from dynamixel_sdk import (
+    COMM_PORT_BUSY,
+    COMM_SUCCESS,
+    GroupSyncRead,
+    GroupSyncWrite,
+    PacketHandler,
+)
+
+from daemon.motors.control_table import Item
+from daemon.motors.errors import MotorCommandError, MotorCommError
+from daemon.motors.hardware_status import ALERT_BIT, ERROR_CODE_MASK, StatusError
+from daemon.motors.port import WaitingPortHandler
+
+log = logging.getLogger(__name__)
+
+T = TypeVar("T")
+
+
+@dataclass
+class IOCounters:
+    """Transactions done, retries spent and transactions given up since the port opened."""
+
+    transactions: int = 0
+    retries: int = 0
+    failures: int = 0
+
+
+class _StatusKeepingSyncRead(GroupSyncRead):
+    """GroupSyncRead that keeps each motor's error byte (the SDK's rxPacket drops it)."""
+
+    def __init__(self, port: Any, ph: Any, start_address: int, data_length: int) -> None:
+        super().__init__(port, ph, start_address, data_length)
+        self.errors: dict[int, int] = {}
+
+    def rxPacket(self) -> int:  # noqa: N802 (SDK name)
+        self.last_result = False
+        self.errors = {}
+        if not self.data_dict:
+            return -9000  # COMM_NOT_AVAILABLE
+        result = COMM_SUCCESS
+        for dxl_id in self.data_dict:
+            data, result, error = self.ph.readRx(self.port, dxl_id, self.data_length)
+            if result != COMM_SUCCESS:
+                return int(result)
+            self.data_dict[dxl_id] = data
+            self.errors[dxl_id] = int(error)
+        self.last_result = True
+        return int(result)
+
+
+class BusIO:
+    """One serial bus: reads, writes, sync reads/writes, ping, reboot with retries."""
+
+    def __init__(
+        self,
+        port: WaitingPortHandler,
+        *,
+        retries: int,
+        backoff_s: float,
+        describe: Callable[[int], str] = lambda i: f"motor ID {i}",
+    ) -> None:
+        self.port = port
+        self.ph = PacketHandler(2.0)
+        self.retries = retries
+        self.backoff_s = backoff_s
+        self.describe = describe
+        self.alerts: set[int] = set()
+        self.counters = IOCounters()
+        self._sync_reads: dict[tuple[int, int, tuple[int, ...]], _StatusKeepingSyncRead] = {}
+
+    # ---- retry machinery -------------------------------------------------------------
+    def _attempts(
+        self, what: str, motor_id: int, call: Callable[[], tuple[T, int, int]]
+    ) -> T:
+        attempts = 1 + self.retries
+        last = ""
+        for attempt in range(attempts):
+            self.counters.transactions += 1
+            value, comm, error = call()
+            if comm == COMM_SUCCESS:
+                if error & ALERT_BIT:
+                    self.alerts.add(motor_id)
+                code = error & ERROR_CODE_MASK
+                if code == 0:
+                    return value
+                if code != StatusError.CRC:
+                    raise MotorCommandError(
+                        f"{self.describe(motor_id)} on {self.port.port_name} refused {what}: "
+                        f"{_status_text(code)}",
+                        motor_id=motor_id,
+                        error_code=code,
+                    )
+                last = "the motor reported a CRC error in the instruction"
+            else:
+                last = str(self.ph.getTxRxResult(comm)) or f"comm result {comm}"
+                if comm == COMM_PORT_BUSY:
+                    self.port.release()
+            if attempt + 1 < attempts:
+                self.counters.retries += 1
+                log.warning(
+                    "%s: %s failed (%s); retry %d/%d",
+                    self.describe(motor_id), what, last, attempt + 1, self.retries,
+                )  # fmt: skip
+                if self.backoff_s > 0:
+                    time.sleep(self.backoff_s)
+                self.port.clearPort()
+        self.counters.failures += 1
+        raise MotorCommError(
+            f"{self.describe(motor_id)} on {self.port.port_name}: {what} failed after "
+            f"{attempts} attempt(s): {last}"
+        )
+
+    # ---- single-motor instructions ---------------------------------------------------
+    def ping(self, motor_id: int, *, retries: int | None = None) -> int:
+        """Model number of ``motor_id`` (MotorCommError when it does not answer)."""
+
+        def call() -> tuple[int, int, int]:
+            model, comm, error = self.ph.ping(self.port, motor_id)
+            return int(model), int(comm), int(error)
+
+        if retries is None:
+            return self._attempts("PING", motor_id, call)
+        saved = self.retries
+        self.retries = retries
+        try:
+            return self._attempts("PING", motor_id, call)
+        finally:
+            self.retries = saved
+
+    def read_block(self, motor_id: int, address: int, length: int) -> bytes:
+        """``length`` bytes of the control table from ``address``."""
+
+        def call() -> tuple[bytes, int, int]:
+            data, comm, error = self.ph.readTxRx(self.port, motor_id, address, length)
+            if comm == COMM_SUCCESS and not error & ERROR_CODE_MASK and len(data) != length:
+                return b"", -3002, 0  # COMM_RX_CORRUPT: short status
+            return bytes(data), int(comm), int(error)
+
+        return self._attempts(f"READ {length} byte(s) at {address}", motor_id, call)
+
+    def read(self, motor_id: int, item: Item) -> int:
+        return item.decode(self.read_block(motor_id, item.address, item.size))
+
+    def write(self, motor_id: int, item: Item, value: int) -> None:
+        data = list(item.encode(value))
+
+        def call() -> tuple[None, int, int]:
+            comm, error = self.ph.writeTxRx(self.port, motor_id, item.address, item.size, data)
+            return None, int(comm), int(error)
+
+        self._attempts(f"WRITE {item.name} = {value}", motor_id, call)
+
+    def reboot(self, motor_id: int) -> None:
+        def call() -> tuple[None, int, int]:
+            comm, error = self.ph.reboot(self.port, motor_id)
+            return None, int(comm), int(error)
+
+        self._attempts("REBOOT", motor_id, call)
+
+    # ---- group instructions ----------------------------------------------------------
+    def sync_write(self, item: Item, values: Mapping[int, int]) -> None:
+        """One SYNC WRITE of ``item`` for every motor in ``values`` (no status packets)."""
+        group = GroupSyncWrite(self.port, self.ph, item.address, item.size)
+        for motor_id, value in values.items():
+            group.addParam(motor_id, list(item.encode(value)))
+        first = next(iter(values))
+
+        def call() -> tuple[None, int, int]:
+            return None, int(group.txPacket()), 0
+
+        self._attempts(f"SYNC WRITE {item.name}", first, call)
+
+    def sync_read(self, address: int, length: int, motor_ids: Sequence[int]) -> dict[int, bytes]:
+        """One SYNC READ of ``length`` bytes at ``address`` from every motor, in order."""
+        key = (address, length, tuple(motor_ids))
+        group = self._sync_reads.get(key)
+        if group is None:
+            group = _StatusKeepingSyncRead(self.port, self.ph, address, length)
+            for motor_id in motor_ids:
+                group.addParam(motor_id)
+            self._sync_reads[key] = group
+        def call() -> tuple[dict[int, bytes], int, int]:
+            comm = group.txRxPacket()
+            if comm != COMM_SUCCESS:
+                return {}, int(comm), 0
+            out: dict[int, bytes] = {}
+            for motor_id in motor_ids:
+                error = group.errors.get(motor_id, 0)
+                if error & ALERT_BIT:
+                    self.alerts.add(motor_id)
+                code = error & ERROR_CODE_MASK
+                if code == StatusError.CRC:
+                    return {}, COMM_SUCCESS, code  # retried by _attempts
+                if code:
+                    raise MotorCommandError(
+                        f"{self.describe(motor_id)} on {self.port.port_name} refused SYNC "
+                        f"READ at {address}: {_status_text(code)}",
+                        motor_id=motor_id,
+                        error_code=code,
+                    )
+                data = bytes(group.data_dict.get(motor_id, b""))
+                if len(data) != length:
+                    return {}, -3002, 0  # COMM_RX_CORRUPT
+                out[motor_id] = data
+            return out, COMM_SUCCESS, 0
+
+        return self._attempts(f"SYNC READ {length} byte(s) at {address}", motor_ids[0], call)
+
+
+def _status_text(code: int) -> str:
+    status = StatusError.of(code)
+    names = {
+        StatusError.RESULT_FAIL: "result fail (could not process the instruction)",
+        StatusError.INSTRUCTION: "instruction error",
+        StatusError.CRC: "CRC error",
+        StatusError.DATA_RANGE: "data range error (value outside the item's range)",
+        StatusError.DATA_LENGTH: "data length error",
+        StatusError.DATA_LIMIT: "data limit error (value outside a limit item)",
+        StatusError.ACCESS: "access error (read-only/undefined address, or EEPROM with torque on)",
+    }
+    if isinstance(status, StatusError) and status in names:
+        return f"{names[status]} [0x{code:02x}]"
+    return f"status error 0x{code:02x}"
