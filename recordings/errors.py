@@ -19,3 +19,12 @@ class WriterError(RecordingError):
 
 class CorruptRecordingError(RecordingError):
     """A CRC or structural check failed."""
+
+
+class InvalidCaptureError(WriterError):
+    """The capture given to the writer is malformed; nothing was written, the writer
+    stays usable."""
+
+
+class NotASessionError(RecordingError):
+    """The path holds no recording (no segment files)."""

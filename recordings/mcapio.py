@@ -1,0 +1,528 @@
+"""Tolerant, streaming, record-level reading of one segment file.
+
+This is the one place that parses MCAP framing. It reads the file front to back, one
+record at a time (never more than one record, i.e. one capture's chunk, in memory),
+checks every record's length against the file size before reading it, and stops at the
+first framing damage (a torn record, a file without footer). A damaged chunk in the
+middle (CRC mismatch, undecompressable) is reported and skipped: the records around it
+are self-delimiting. Record bodies are parsed with the ``mcap`` library's record classes.
+
+Captures are assembled from the messages in file order: every message of a capture
+carries the capture index as its MCAP sequence number and the capture message comes
+last; a group is complete only when its capture message arrived and every topic that
+message promises (see :func:`recordings.convert.required_topics`) is present.
+"""
+
+from __future__ import annotations
+
+import enum
+import io
+import logging
+import struct
+import zlib
+from collections import Counter
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from types import TracebackType
+from typing import IO, Any
+
+from mcap.data_stream import ReadDataStream
+from mcap.opcode import Opcode
+from mcap.records import (
+    Attachment,
+    Channel,
+    Chunk,
+    DataEnd,
+    Footer,
+    Header,
+    Message,
+    Metadata,
+    Schema,
+    Statistics,
+)
+from mcap.stream_reader import CRCValidationError, breakup_chunk
+
+from recordings.convert import required_topics
+from recordings.errors import FormatError, NotMcapError, RecordingError
+from recordings.metadata import (
+    LIBRARY_PREFIX,
+    META_RIG,
+    META_SEGMENT,
+    META_SESSION,
+    SegmentInfo,
+    parse_segment_record,
+    parse_session_meta,
+)
+from recordings.ros2 import Decoders
+from recordings.schemas import CAPTURE, STATUS_OK, TOPIC_CAPTURE
+from recordings.types import SessionMeta
+
+log = logging.getLogger(__name__)
+
+MAGIC = b"\x89MCAP0\r\n"
+RECORD_HEAD = 9  # opcode (1) + length (8)
+RECORD_LIMIT = 1 << 30  # a record longer than 1 GiB is corruption, not a capture
+
+
+class DamageKind(enum.Enum):
+    """What is wrong with a segment (a segment may have several)."""
+
+    NO_FOOTER = "no_footer"  # ends cleanly after a record: the writer did not finish
+    TRUNCATED = "truncated"  # ends inside a record: torn write
+    CRC = "crc"  # a CRC does not match
+    CORRUPT = "corrupt"  # a record is malformed
+
+
+@dataclass(frozen=True)
+class Damage:
+    path: Path
+    offset: int  # byte offset of the offending record
+    kind: DamageKind
+    detail: str
+
+    def describe(self) -> str:
+        return f"{self.path}: {self.kind.value} at byte {self.offset}: {self.detail}"
+
+
+@dataclass(frozen=True)
+class IncompleteCapture:
+    """A capture whose messages were only partly recorded (skipped by the reader)."""
+
+    path: Path
+    index: int
+    offset: int
+    topics: tuple[str, ...]  # topics that were present
+    reason: str
+
+
+@dataclass(frozen=True)
+class RawMessage:
+    topic: str
+    schema: Schema | None
+    channel: Channel
+    message: Message
+
+
+@dataclass(frozen=True)
+class RawGroup:
+    """The undecoded messages of one complete capture, plus its decoded capture message."""
+
+    path: Path
+    index: int
+    offset: int
+    messages: tuple[RawMessage, ...]
+    capture_msg: Any
+
+    def by_topic(self) -> dict[str, RawMessage]:
+        return {m.topic: m for m in self.messages}
+
+    @property
+    def stamp_ns(self) -> int:
+        return int(self.messages[-1].message.log_time)
+
+
+@dataclass
+class _Pending:
+    index: int
+    offset: int
+    messages: list[RawMessage]
+
+
+def _opname(opcode: int) -> str:
+    try:
+        return Opcode(opcode).name
+    except ValueError:
+        return f"opcode 0x{opcode:02x}"
+
+
+class SegmentScan:
+    """One streaming pass over a segment. Use :meth:`open`, then iterate :meth:`groups`.
+
+    Attributes are filled as the pass goes; they are final once :attr:`done` is True.
+    ``open`` raises :class:`NotMcapError` for a file that is not MCAP and
+    :class:`FormatError` for an MCAP file that is not a topo-nbv recording (or of a newer
+    format version); damage never raises, it is recorded in :attr:`damage`.
+    """
+
+    def __init__(self, path: Path, *, validate_crcs: bool = False) -> None:
+        self.path = Path(path)
+        self.validate_crcs = validate_crcs
+        self.size_bytes = 0
+        self.header: Header | None = None
+        self.metadata: dict[str, dict[str, str]] = {}
+        self.attachments: list[Attachment] = []
+        self.meta: SessionMeta | None = None
+        self.segment_info: SegmentInfo | None = None
+        self.damage: list[Damage] = []
+        self.incomplete: list[IncompleteCapture] = []
+        self.finalized = False
+        self.statistics: Statistics | None = None
+        self.topic_counts: Counter[str] = Counter()
+        self.topic_schemas: dict[str, str] = {}
+        self.chunk_count = 0
+        self.compressions: set[str] = set()
+        self.captures_complete = 0
+        self.captures_failed = 0
+        self.first_stamp_ns: int | None = None
+        self.last_stamp_ns: int | None = None
+        self.done = False
+        self._f: IO[bytes] | None = None
+        self._records: Iterator[tuple[int, int, bytes, bytes]] | None = None
+        self._pushback: tuple[int, int, bytes, bytes] | None = None
+        self._schemas: dict[int, Schema] = {}
+        self._channels: dict[int, Channel] = {}
+        self._decoders = Decoders()
+        self._data_crc = zlib.crc32(MAGIC)
+        self._summary_crc = 0
+        self._in_summary = False
+
+    # ------------------------------------------------------------ lifecycle
+    def __enter__(self) -> SegmentScan:
+        return self.open()
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+    def close(self) -> None:
+        if self._f is not None:
+            self._f.close()
+            self._f = None
+
+    def open(self) -> SegmentScan:
+        """Read the magic, the header and the metadata/attachment preamble."""
+        try:
+            self._f = self.path.open("rb")
+            self.size_bytes = self.path.stat().st_size
+        except OSError as exc:
+            raise RecordingError(f"{self.path}: cannot read: {exc.strerror or exc}") from exc
+        start = self._f.read(len(MAGIC))
+        if start != MAGIC:
+            if len(start) < len(MAGIC) and MAGIC.startswith(start):
+                what = "is empty" if not start else "ends inside the MCAP magic"
+                self._add_damage(0, DamageKind.TRUNCATED, f"file {what}")
+                self._finish()
+                return self
+            raise NotMcapError(
+                f"{self.path}: not an MCAP file (starts with {start[:8]!r}, "
+                f"expected the MCAP magic {MAGIC!r})"
+            )
+        self._records = self._raw_records()
+        first = next(self._records, None)
+        if first is None:
+            self._finish()
+            return self
+        off, opcode, _, body = first
+        if opcode != Opcode.HEADER:
+            self._add_damage(off, DamageKind.CORRUPT, f"first record is {_opname(opcode)}, "
+                             "not a Header")
+            self._finish()
+            return self
+        header = self._parse(off, opcode, body)
+        if not isinstance(header, Header):
+            self._finish()
+            return self
+        self.header = header
+        for rec in self._records:
+            off, opcode, _, body = rec
+            if opcode not in (Opcode.METADATA, Opcode.ATTACHMENT):
+                self._pushback = rec
+                break
+            if not self._handle_preamble(off, opcode, body):
+                break
+        self._check_format()
+        if self.done or (self._pushback is None and self.damage):
+            self._finish()
+        return self
+
+    # ------------------------------------------------------------ checks
+    def _check_format(self) -> None:
+        session = self.metadata.get(META_SESSION)
+        if session is not None:
+            self.meta = parse_session_meta(str(self.path), session, self.metadata.get(META_RIG))
+            seg = self.metadata.get(META_SEGMENT)
+            self.segment_info = parse_segment_record(seg) if seg is not None else None
+            return
+        assert self.header is not None
+        ours = self.header.library.startswith(LIBRARY_PREFIX)
+        if self.damage and ours:
+            return  # our file, torn before its metadata: damage, not a format error
+        raise FormatError(
+            f"{self.path}: MCAP file but not a topo-nbv recording: no '{META_SESSION}' "
+            f"metadata record before the data (profile {self.header.profile!r}, "
+            f"written by {self.header.library!r})"
+        )
+
+    def _handle_preamble(self, off: int, opcode: int, body: bytes) -> bool:
+        rec = self._parse(off, opcode, body)
+        if rec is None:
+            return False
+        self._handle_side_record(off, body, rec)
+        return True
+
+    def _handle_side_record(self, off: int, body: bytes, rec: object) -> None:
+        if isinstance(rec, Metadata):
+            self.metadata.setdefault(rec.name, dict(rec.metadata))
+        elif isinstance(rec, Attachment):
+            if self.validate_crcs:
+                (stored,) = struct.unpack("<I", body[-4:])
+                actual = zlib.crc32(body[:-4])
+                if stored not in (0, actual):
+                    self._add_damage(off, DamageKind.CRC, f"attachment {rec.name!r}: CRC "
+                                     f"{actual:08x} != stored {stored:08x}")
+                    return
+            self.attachments.append(rec)
+
+    def _add_damage(self, offset: int, kind: DamageKind, detail: str) -> None:
+        d = Damage(self.path, offset, kind, detail)
+        log.info("%s", d.describe())
+        self.damage.append(d)
+
+    def _finish(self) -> None:
+        self.done = True
+        self.close()
+
+    # ------------------------------------------------------------ framing
+    def _raw_records(self) -> Iterator[tuple[int, int, bytes, bytes]]:
+        """(offset, opcode, head, body) of each record; records damage and stops."""
+        f = self._f
+        assert f is not None
+        off = len(MAGIC)
+        while True:
+            head = f.read(RECORD_HEAD)
+            if not head:
+                self._add_damage(off, DamageKind.NO_FOOTER,
+                                 "file ends without a footer (the writer did not finish)")
+                return
+            if len(head) < RECORD_HEAD:
+                self._add_damage(off, DamageKind.TRUNCATED,
+                                 f"file ends inside a record header ({len(head)} of 9 bytes)")
+                return
+            opcode, length = struct.unpack("<BQ", head)
+            if length > RECORD_LIMIT:
+                self._add_damage(off, DamageKind.CORRUPT,
+                                 f"{_opname(opcode)} record claims {length} bytes")
+                return
+            end = off + RECORD_HEAD + length
+            if end > self.size_bytes:
+                self._add_damage(
+                    off, DamageKind.TRUNCATED,
+                    f"{_opname(opcode)} record of {length} bytes runs past the end of the "
+                    f"file ({self.size_bytes} bytes)",
+                )
+                return
+            body = f.read(length)
+            if len(body) < length:
+                self._add_damage(off, DamageKind.TRUNCATED, "file shrank while reading")
+                return
+            if self.validate_crcs:
+                if opcode == Opcode.DATA_END:
+                    self._in_summary = True
+                elif opcode == Opcode.FOOTER:
+                    self._summary_crc = zlib.crc32(head + body[:16], self._summary_crc)
+                elif self._in_summary:
+                    self._summary_crc = zlib.crc32(body, zlib.crc32(head, self._summary_crc))
+                else:
+                    self._data_crc = zlib.crc32(body, zlib.crc32(head, self._data_crc))
+            yield off, opcode, head, body
+            off = end
+
+    def _parse(self, off: int, opcode: int, body: bytes) -> object | None:
+        """Parse one record body with the mcap record classes; None (and damage) on error."""
+        stream = ReadDataStream(io.BytesIO(body))
+        readers: dict[int, Any] = {
+            Opcode.HEADER: Header.read,
+            Opcode.FOOTER: Footer.read,
+            Opcode.SCHEMA: Schema.read,
+            Opcode.CHANNEL: Channel.read,
+            Opcode.CHUNK: Chunk.read,
+            Opcode.ATTACHMENT: Attachment.read,
+            Opcode.METADATA: Metadata.read,
+            Opcode.STATISTICS: Statistics.read,
+            Opcode.DATA_END: DataEnd.read,
+        }
+        try:
+            if opcode == Opcode.MESSAGE:
+                return Message.read(stream, len(body))
+            reader = readers.get(opcode)
+            return reader(stream) if reader is not None else _SKIPPED
+        except Exception as exc:  # untrusted bytes: any parse failure is damage
+            self._add_damage(off, DamageKind.CORRUPT,
+                             f"malformed {_opname(opcode)} record: {exc!r}")
+            return None
+
+    # ------------------------------------------------------------ groups
+    def groups(self) -> Iterator[RawGroup]:
+        """Complete captures in file order; damage and incomplete captures are recorded."""
+        if self.done:
+            return
+        if self._records is None:
+            raise RuntimeError("SegmentScan.open() was not called")
+        pending: list[_Pending | None] = [None]
+        try:
+            records = self._records
+            if self._pushback is not None:
+                first, self._pushback = self._pushback, None
+                records = _chain_one(first, records)
+            for off, opcode, _, body in records:
+                if opcode in (Opcode.MESSAGE_INDEX, Opcode.CHUNK_INDEX,
+                              Opcode.ATTACHMENT_INDEX, Opcode.METADATA_INDEX,
+                              Opcode.SUMMARY_OFFSET):
+                    continue
+                if self._in_summary and opcode in (Opcode.SCHEMA, Opcode.CHANNEL):
+                    continue
+                rec = self._parse(off, opcode, body)
+                if rec is None:
+                    break
+                if isinstance(rec, Chunk):
+                    yield from self._handle_chunk(off, rec, pending)
+                elif isinstance(rec, (Schema, Channel, Message)):
+                    yield from self._handle_inner(off, rec, pending)
+                elif isinstance(rec, (Metadata, Attachment)):
+                    self._handle_side_record(off, body, rec)
+                elif isinstance(rec, DataEnd):
+                    self._flush_pending(pending, "data section ends before its capture message")
+                    self._check_data_crc(off, rec)
+                elif isinstance(rec, Statistics):
+                    self.statistics = rec
+                elif isinstance(rec, Footer):
+                    self._handle_footer(off, rec)
+                    break
+            self._flush_pending(pending, "file ends before its capture message")
+        finally:
+            self._finish()
+
+    def _check_data_crc(self, off: int, rec: DataEnd) -> None:
+        self._in_summary = True
+        if self.validate_crcs and rec.data_section_crc not in (0, self._data_crc):
+            self._add_damage(off, DamageKind.CRC, f"data section CRC {self._data_crc:08x} != "
+                             f"stored {rec.data_section_crc:08x}")
+
+    def _handle_footer(self, off: int, footer: Footer) -> None:
+        assert self._f is not None
+        if self.validate_crcs and footer.summary_crc not in (0, self._summary_crc):
+            self._add_damage(off, DamageKind.CRC, f"summary CRC {self._summary_crc:08x} != "
+                             f"stored {footer.summary_crc:08x}")
+        tail = self._f.read(len(MAGIC))
+        if tail == MAGIC:
+            self.finalized = True
+        elif len(tail) < len(MAGIC):
+            self._add_damage(off, DamageKind.TRUNCATED, "file ends inside the closing magic")
+        else:
+            self._add_damage(off, DamageKind.CORRUPT, "footer is not followed by the magic")
+
+    def _handle_chunk(
+        self, off: int, chunk: Chunk, pending: list[_Pending | None]
+    ) -> Iterator[RawGroup]:
+        self.chunk_count += 1
+        self.compressions.add(chunk.compression or "none")
+        try:
+            inner = breakup_chunk(chunk, validate_crc=self.validate_crcs)
+        except CRCValidationError as exc:
+            self._add_damage(off, DamageKind.CRC, f"chunk: {exc}")
+            self._flush_pending(pending, "its chunk failed the CRC check")
+            return
+        except Exception as exc:  # untrusted bytes: undecompressable/malformed chunk
+            self._add_damage(off, DamageKind.CORRUPT, f"chunk cannot be read: {exc!r}")
+            self._flush_pending(pending, "its chunk cannot be read")
+            return
+        for rec in inner:
+            if isinstance(rec, (Schema, Channel, Message)):
+                yield from self._handle_inner(off, rec, pending)
+
+    def _handle_inner(
+        self, off: int, rec: Schema | Channel | Message, pending: list[_Pending | None]
+    ) -> Iterator[RawGroup]:
+        if isinstance(rec, Schema):
+            self._schemas[rec.id] = rec
+            return
+        if isinstance(rec, Channel):
+            self._channels[rec.id] = rec
+            schema = self._schemas.get(rec.schema_id)
+            if schema is not None:
+                self.topic_schemas[rec.topic] = schema.name
+            return
+        channel = self._channels.get(rec.channel_id)
+        if channel is None:
+            self._add_damage(off, DamageKind.CORRUPT,
+                             f"message on unknown channel {rec.channel_id}")
+            return
+        self.topic_counts[channel.topic] += 1
+        raw = RawMessage(channel.topic, self._schemas.get(channel.schema_id), channel, rec)
+        cur = pending[0]
+        if cur is not None and cur.index != rec.sequence:
+            self._flush_pending(pending, f"capture {rec.sequence} began before its capture "
+                                "message")
+            cur = None
+        if cur is None:
+            cur = pending[0] = _Pending(rec.sequence, off, [])
+        cur.messages.append(raw)
+        if channel.topic == TOPIC_CAPTURE.name:
+            group = self._complete(cur)
+            pending[0] = None
+            if group is not None:
+                yield group
+
+    def _complete(self, cur: _Pending) -> RawGroup | None:
+        raw = cur.messages[-1]
+        topics = tuple(m.topic for m in cur.messages)
+        try:
+            if raw.schema is None or raw.schema.name != CAPTURE.name:
+                raise ValueError(f"capture topic has schema "
+                                 f"{raw.schema.name if raw.schema else None!r}")
+            msg = self.decode(raw)
+            if int(msg.index) != cur.index:
+                raise ValueError(f"capture message index {msg.index} != sequence {cur.index}")
+            missing = required_topics(msg) - set(topics)
+        except Exception as exc:  # untrusted bytes: an undecodable capture message
+            self._incomplete(cur, f"capture message cannot be decoded: {exc}")
+            return None
+        if missing:
+            self._incomplete(cur, f"missing {', '.join(sorted(missing))}")
+            return None
+        self.captures_complete += 1
+        if int(msg.status) != STATUS_OK:
+            self.captures_failed += 1
+        stamp = int(raw.message.log_time)
+        self.first_stamp_ns = stamp if self.first_stamp_ns is None else self.first_stamp_ns
+        self.last_stamp_ns = stamp
+        return RawGroup(self.path, cur.index, cur.offset, tuple(cur.messages), msg)
+
+    def _incomplete(self, cur: _Pending, reason: str) -> None:
+        topics = tuple(m.topic for m in cur.messages)
+        self.incomplete.append(IncompleteCapture(self.path, cur.index, cur.offset, topics,
+                                                 reason))
+
+    def _flush_pending(self, pending: list[_Pending | None], reason: str) -> None:
+        if pending[0] is not None:
+            self._incomplete(pending[0], reason)
+            pending[0] = None
+
+    # ------------------------------------------------------------ decoding
+    def decode(self, raw: RawMessage) -> Any:
+        """Decode a message of this file with the mcap ROS 2 decoder."""
+        fn = self._decoders.decoder(raw.channel.message_encoding, raw.schema)
+        if fn is None:
+            raise FormatError(f"{self.path}: topic {raw.topic} has no ros2msg/cdr schema")
+        return fn(raw.message.data)
+
+    # ------------------------------------------------------------ summary
+    @property
+    def ok(self) -> bool:
+        """Finalized, undamaged, no incomplete capture (valid once :attr:`done`)."""
+        return self.finalized and not self.damage and not self.incomplete
+
+
+_SKIPPED = object()
+
+
+def _chain_one(
+    first: tuple[int, int, bytes, bytes], rest: Iterator[tuple[int, int, bytes, bytes]]
+) -> Iterator[tuple[int, int, bytes, bytes]]:
+    yield first
+    yield from rest

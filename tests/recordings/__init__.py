@@ -1,0 +1,1 @@
+"""Tests of the recordings package (format, writer, reader, nbv-rec)."""
