@@ -90,7 +90,7 @@ class IncompleteCapture:
     """A capture whose messages were only partly recorded (skipped by the reader)."""
 
     path: Path
-    index: int
+    index: int | None  # None: unknown (the chunk holding it is torn or unreadable)
     offset: int
     topics: tuple[str, ...]  # topics that were present
     reason: str
@@ -243,15 +243,16 @@ class SegmentScan:
     # ------------------------------------------------------------ checks
     def _check_format(self) -> None:
         session = self.metadata.get(META_SESSION)
-        if session is not None:
-            self.meta = parse_session_meta(str(self.path), session, self.metadata.get(META_RIG))
+        rig = self.metadata.get(META_RIG)
+        if session is not None and (rig is not None or not self.damage):
+            self.meta = parse_session_meta(str(self.path), session, rig)
             seg = self.metadata.get(META_SEGMENT)
             self.segment_info = parse_segment_record(seg) if seg is not None else None
             return
         assert self.header is not None
         ours = self.header.library.startswith(LIBRARY_PREFIX)
-        if self.damage and ours:
-            return  # our file, torn before its metadata: damage, not a format error
+        if self.damage and (ours or session is not None):
+            return  # our file, torn inside its metadata: damage, not a format error
         raise FormatError(
             f"{self.path}: MCAP file but not a topo-nbv recording: no '{META_SESSION}' "
             f"metadata record before the data (profile {self.header.profile!r}, "
@@ -315,6 +316,9 @@ class SegmentScan:
                     f"{_opname(opcode)} record of {length} bytes runs past the end of the "
                     f"file ({self.size_bytes} bytes)",
                 )
+                if opcode == Opcode.CHUNK:
+                    self.incomplete.append(IncompleteCapture(
+                        self.path, None, off, (), "its chunk is torn (the capture in flight)"))
                 return
             body = f.read(length)
             if len(body) < length:
@@ -424,16 +428,22 @@ class SegmentScan:
         try:
             inner = breakup_chunk(chunk, validate_crc=self.validate_crcs)
         except CRCValidationError as exc:
-            self._add_damage(off, DamageKind.CRC, f"chunk: {exc}")
-            self._flush_pending(pending, "its chunk failed the CRC check")
+            self._lost_chunk(off, DamageKind.CRC, f"chunk: {exc}", pending)
             return
         except Exception as exc:  # untrusted bytes: undecompressable/malformed chunk
-            self._add_damage(off, DamageKind.CORRUPT, f"chunk cannot be read: {exc!r}")
-            self._flush_pending(pending, "its chunk cannot be read")
+            self._lost_chunk(off, DamageKind.CORRUPT, f"chunk cannot be read: {exc!r}", pending)
             return
         for rec in inner:
             if isinstance(rec, (Schema, Channel, Message)):
                 yield from self._handle_inner(off, rec, pending)
+
+    def _lost_chunk(
+        self, off: int, kind: DamageKind, detail: str, pending: list[_Pending | None]
+    ) -> None:
+        self._add_damage(off, kind, detail)
+        self._flush_pending(pending, "the next chunk is unreadable")
+        self.incomplete.append(IncompleteCapture(self.path, None, off, (),
+                                                 f"its chunk is unreadable ({kind.value})"))
 
     def _handle_inner(
         self, off: int, rec: Schema | Channel | Message, pending: list[_Pending | None]
