@@ -143,10 +143,9 @@ class SegmentFile:
         except OSError as exc:
             self.broken = describe_os_error(exc)
             self._abandon()
-            raise WriterError(
-                f"{self.path}: cannot {what}: {self.broken}; every capture written before "
-                "this one is kept (the file is readable without its footer)"
-            ) from exc
+            kept = (f"; the {self.groups_written} capture(s) written to this file before "
+                    "are kept (readable without its footer)")
+            raise WriterError(f"{self.path}: cannot {what}: {self.broken}{kept}") from exc
 
     def _abandon(self) -> None:
         try:
