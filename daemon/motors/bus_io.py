@@ -88,8 +88,13 @@ class BusIO:
 
     # ---- retry machinery -------------------------------------------------------------
     def _attempts(
-        self, what: str, motor_id: int, call: Callable[[], tuple[T, int, int]]
+        self,
+        what: str,
+        motor_id: int,
+        call: Callable[[], tuple[T, int, int]],
+        who: str | None = None,
     ) -> T:
+        who = who or self.describe(motor_id)
         attempts = 1 + self.retries
         last = ""
         for attempt in range(attempts):
@@ -103,7 +108,7 @@ class BusIO:
                     return value
                 if code != StatusError.CRC:
                     raise MotorCommandError(
-                        f"{self.describe(motor_id)} on {self.port.port_name} refused {what}: "
+                        f"{who} on {self.port.port_name} refused {what}: "
                         f"{_status_text(code)}",
                         motor_id=motor_id,
                         error_code=code,
@@ -117,14 +122,14 @@ class BusIO:
                 self.counters.retries += 1
                 log.warning(
                     "%s: %s failed (%s); retry %d/%d",
-                    self.describe(motor_id), what, last, attempt + 1, self.retries,
+                    who, what, last, attempt + 1, self.retries,
                 )  # fmt: skip
                 if self.backoff_s > 0:
                     time.sleep(self.backoff_s)
                 self.port.clearPort()
         self.counters.failures += 1
         raise MotorCommError(
-            f"{self.describe(motor_id)} on {self.port.port_name}: {what} failed after "
+            f"{who} on {self.port.port_name}: {what} failed after "
             f"{attempts} attempt(s): {last}"
         )
 
@@ -186,7 +191,8 @@ class BusIO:
         def call() -> tuple[None, int, int]:
             return None, int(group.txPacket()), 0
 
-        self._attempts(f"SYNC WRITE {item.name}", first, call)
+        who = " and ".join(self.describe(i) for i in values)
+        self._attempts(f"SYNC WRITE {item.name}", first, call, who)
 
     def sync_read(self, address: int, length: int, motor_ids: Sequence[int]) -> dict[int, bytes]:
         """One SYNC READ of ``length`` bytes at ``address`` from every motor, in order."""
@@ -222,7 +228,8 @@ class BusIO:
                 out[motor_id] = data
             return out, COMM_SUCCESS, 0
 
-        return self._attempts(f"SYNC READ {length} byte(s) at {address}", motor_ids[0], call)
+        who = " and ".join(self.describe(i) for i in motor_ids)
+        return self._attempts(f"SYNC READ {length} byte(s) at {address}", motor_ids[0], call, who)
 
 
 def _status_text(code: int) -> str:

@@ -24,10 +24,10 @@ class HardwareFault(enum.IntFlag):
 
 
 _FAULT_TEXT = {
-    HardwareFault.INPUT_VOLTAGE: "input voltage out of the Min/Max Voltage Limit range",
+    HardwareFault.INPUT_VOLTAGE: "input voltage error (outside Min/Max Voltage Limit)",
     HardwareFault.OVERHEATING: "overheating (Present Temperature above Temperature Limit)",
-    HardwareFault.MOTOR_ENCODER: "motor encoder malfunction",
-    HardwareFault.ELECTRICAL_SHOCK: "electrical shock or insufficient power",
+    HardwareFault.MOTOR_ENCODER: "motor encoder error",
+    HardwareFault.ELECTRICAL_SHOCK: "electrical shock error (or insufficient power)",
     HardwareFault.OVERLOAD: "overload (persistent load above the maximum output)",
 }
 
@@ -41,7 +41,7 @@ def describe_faults(faults: tuple[HardwareFault, ...]) -> str:
     """"overload, overheating" style text for log lines and error messages."""
     if not faults:
         return "no fault bits set"
-    return ", ".join(f"{f.name.lower()} ({_FAULT_TEXT[f]})" for f in faults if f.name)
+    return "; ".join(_FAULT_TEXT[f] for f in faults)
 
 
 class StatusError(enum.IntEnum):
