@@ -1,9 +1,320 @@
-"""``nbv-train`` subcommands: policy."""
+"""``nbv-train`` subcommands: policy (``train``, ``eval``, ``predict``).
+
+A thin click layer over :mod:`trainer.policy.train`, :mod:`trainer.policy.evaluate`
+and :mod:`trainer.policy.predict`.
+"""
 
 from __future__ import annotations
 
+import dataclasses
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any, TypeVar
+
 import click
+import numpy as np
+
+from recordings.errors import RecordingError
+from trainer.errors import TrainerError
+
+_T = TypeVar("_T")
+
+
+@contextmanager
+def _user_errors() -> Iterator[None]:
+    """Trainer and recording errors become one-line CLI errors (no traceback)."""
+    try:
+        yield
+    except (TrainerError, RecordingError) as exc:
+        raise click.ClickException(str(exc)) from exc
+
+
+def _csv(value: str | None) -> tuple[str, ...] | None:
+    if value is None:
+        return None
+    return tuple(v.strip() for v in value.split(",") if v.strip())
+
+
+def _apply(obj: _T, overrides: dict[str, Any]) -> _T:
+    """Replace fields of a (nested) frozen dataclass; keys like ``network.dropout``."""
+    top: dict[str, Any] = {}
+    nested: dict[str, dict[str, Any]] = {}
+    for key, value in overrides.items():
+        if value is None:
+            continue
+        head, _, rest = key.partition(".")
+        if rest:
+            nested.setdefault(head, {})[rest] = value
+        else:
+            top[head] = value
+    for head, sub in nested.items():
+        top[head] = _apply(getattr(obj, head), sub)
+    return dataclasses.replace(obj, **top) if top else obj  # type: ignore[type-var]
+
+
+# ------------------------------------------------------------------------------ train
+def _train_options(f: Callable[..., Any]) -> Callable[..., Any]:
+    opts = [
+        click.option("--db", type=click.Path(path_type=Path), default=None,
+                     help="Betti hash table (SQLite from `nbv-train hash`, or a synthetic "
+                          ".npz). Required unless --resume."),
+        click.option("-o", "--out", type=click.Path(path_type=Path), required=True,
+                     help="Checkpoint file to write (or to continue with --resume)."),
+        click.option("--mode", type=click.Choice(["paper", "online"]), default=None,
+                     help="paper: the paper's protocol, trained on the rewards of all "
+                          "actions (default). online: a true bandit, only the reward of "
+                          "the action taken, epsilon-greedy."),
+        click.option("--cycles", type=int, default=None, help="Train/test cycles [1000]."),
+        click.option("--train-batches", type=int, default=None,
+                     help="Training batches per cycle [512]."),
+        click.option("--test-batches", type=int, default=None,
+                     help="Test batches per cycle, epsilon = 0 [512]."),
+        click.option("--batch-size", type=int, default=None, help="States per batch [64]."),
+        click.option("--lr", "learning_rate", type=float, default=None,
+                     help="Adam learning rate [1e-3]."),
+        click.option("--weight-decay", type=float, default=None,
+                     help="L2 regularisation (Adam weight decay) [1e-4]."),
+        click.option("--hidden", type=str, default=None,
+                     help="Hidden layer sizes, comma-separated [64,128]."),
+        click.option("--dropout", type=float, default=None, help="Dropout rate [0.2]."),
+        click.option("--alpha", type=float, default=None,
+                     help="Weight of beta1 against beta0 in the value V [0.15]."),
+        click.option("--seed", type=int, default=None, help="Seed of every RNG [0]."),
+        click.option("--threads", "num_threads", type=int, default=None,
+                     help="torch CPU threads [1: fastest for this small network]."),
+        click.option("--objects", type=str, default=None,
+                     help="Comma-separated objects to train on [all but held-out]."),
+        click.option("--heldout-objects", type=str, default=None,
+                     help="Comma-separated objects kept out of training (evaluated as "
+                          "held-out objects)."),
+        click.option("--heldout-view-fraction", type=float, default=None,
+                     help="Fraction of each training object's initial views held out [0.2]."),
+        click.option("--test-on", type=click.Choice(["heldout_views", "train"]), default=None,
+                     help="States of the per-cycle test batches [heldout_views]."),
+        click.option("--epsilon-start", type=float, default=None,
+                     help="Online mode: initial epsilon [1]."),
+        click.option("--epsilon-end", type=float, default=None,
+                     help="Online mode: final epsilon [0]."),
+        click.option("--epsilon-decay-fraction", type=float, default=None,
+                     help="Online mode: share of all training batches over which epsilon "
+                          "decays [0.8]."),
+        click.option("--epsilon-schedule", type=click.Choice(["linear", "exponential"]),
+                     default=None, help="Online mode: shape of the decay [linear]."),
+        click.option("--allow-same-view/--no-same-view", default=None,
+                     help="Whether the initial bucket itself may be chosen [no]."),
+        click.option("--checkpoint-every", type=int, default=None,
+                     help="Save the checkpoint every N cycles [25]."),
+        click.option("--resume", is_flag=True,
+                     help="Continue the run saved in --out (its configuration; --cycles "
+                          "may extend it)."),
+        click.option("--overwrite", is_flag=True, help="Replace an existing --out."),
+        click.option("-q", "--quiet", is_flag=True, help="No progress bar."),
+    ]
+    for opt in reversed(opts):
+        f = opt(f)
+    return f
+
+
+@click.command("train")
+@_train_options
+def train_cmd(**kw: Any) -> None:
+    """Train the bandit policy on the Betti hash table.
+
+    Example: nbv-train train --db betti.sqlite -o model.pt --heldout-objects mug
+    """
+    from trainer.policy.checkpoint import Checkpoint
+    from trainer.policy.config import TrainConfig
+    from trainer.policy.train import run
+
+    out: Path = kw["out"]
+    with _user_errors():
+        hidden = _csv(kw["hidden"])
+        overrides: dict[str, Any] = {
+            "db": kw["db"],
+            "mode": kw["mode"],
+            "cycles": kw["cycles"],
+            "train_batches": kw["train_batches"],
+            "test_batches": kw["test_batches"],
+            "batch_size": kw["batch_size"],
+            "learning_rate": kw["learning_rate"],
+            "weight_decay": kw["weight_decay"],
+            "alpha": kw["alpha"],
+            "seed": kw["seed"],
+            "num_threads": kw["num_threads"],
+            "objects": _csv(kw["objects"]),
+            "test_on": kw["test_on"],
+            "allow_same_view": kw["allow_same_view"],
+            "checkpoint_every": kw["checkpoint_every"],
+            "network.hidden_sizes": None if hidden is None else tuple(int(h) for h in hidden),
+            "network.dropout": kw["dropout"],
+            "split.heldout_objects": _csv(kw["heldout_objects"]),
+            "split.heldout_view_fraction": kw["heldout_view_fraction"],
+            "epsilon.start": kw["epsilon_start"],
+            "epsilon.end": kw["epsilon_end"],
+            "epsilon.decay_fraction": kw["epsilon_decay_fraction"],
+            "epsilon.kind": kw["epsilon_schedule"],
+        }
+        if kw["resume"]:
+            base = Checkpoint.load(out).config
+            if kw["db"] is not None:
+                overrides["db"] = kw["db"]
+        else:
+            if kw["db"] is None:
+                raise click.UsageError("--db is required (unless --resume)")
+            base = TrainConfig(db=kw["db"], out=out)
+        cfg = _apply(base, overrides)
+        cfg = dataclasses.replace(
+            cfg, out=out, resume=kw["resume"], overwrite=kw["overwrite"],
+            show_progress=not kw["quiet"],
+        )
+        res = run(cfg)
+    last = res.history[-1] if res.history else None
+    click.echo(f"checkpoint: {res.checkpoint} ({res.mode} mode, {res.cycles_done} cycles, "
+               f"{res.seconds:.1f} s)")
+    click.echo(f"training objects: {', '.join(res.training_objects)}; "
+               f"{res.n_train_states} training states; test on {res.n_test_states} "
+               f"{res.test_states_source} states")
+    if last is not None:
+        click.echo(
+            f"last cycle: loss {last.train_loss:.4f}, test reward {last.test_reward:.3f} "
+            f"(oracle {last.test_oracle_reward:.3f}, random {last.test_random_reward:.3f})"
+        )
+
+
+# ------------------------------------------------------------------------------ eval
+@click.command("eval")
+@click.option("--model", type=click.Path(path_type=Path), required=True,
+              help="Checkpoint from `nbv-train train`.")
+@click.option("--db", type=click.Path(path_type=Path), default=None,
+              help="Tables to evaluate on [the ones the model was trained on]; objects the "
+                   "model was not trained on are the held-out-object split.")
+@click.option("--view-store", type=click.Path(path_type=Path), default=None,
+              help="TUR view store: enables the new-surface baseline and coverage gain.")
+@click.option("-o", "--out", type=click.Path(path_type=Path), default=None,
+              help="Directory for report.md, metrics.json and the plots.")
+@click.option("--splits", type=str, default=None,
+              help="Comma-separated: train, heldout_views, heldout_objects [all].")
+@click.option("--baselines", type=str, default=None,
+              help="Comma-separated: random, best_fixed, offset, new_surface [all].")
+@click.option("--offset-yaw-deg", type=float, default=None,
+              help="Offset baseline: yaw offset from the initial view [180].")
+@click.option("--offset-pitch-deg", type=float, default=None,
+              help="Offset baseline: pitch offset from the initial view [0].")
+@click.option("--new-surface-distance", "new_surface_distance_m", type=float, default=None,
+              help="New-surface baseline: a point is new farther than this, m [0.002].")
+@click.option("--coverage-voxel", "coverage_voxel_m", type=float, default=None,
+              help="Coverage gain: voxel size of the surface, m [0.005].")
+@click.option("--top-k", type=int, default=None, help="k of the top-k hit rate [5].")
+@click.option("--max-states", "max_states_per_split", type=int, default=None,
+              help="Evaluate at most this many (seeded) states per split [all].")
+@click.option("--heatmaps", "n_heatmaps", type=int, default=None,
+              help="Heatmaps of sample states in the report [4].")
+@click.option("--seed", type=int, default=None, help="Seed (random baseline, samples) [0].")
+@click.option("--json", "as_json", is_flag=True, help="Print metrics as JSON.")
+@click.option("-q", "--quiet", is_flag=True, help="No progress bar.")
+def eval_cmd(model: Path, as_json: bool, quiet: bool, **kw: Any) -> None:
+    """Evaluate a policy against baselines; with -o, write the Markdown report and plots.
+
+    Example: nbv-train eval --model model.pt --view-store views/ -o report/
+    """
+    from trainer.policy.evaluate import EvalConfig, run
+    from trainer.policy.metrics import fmt
+
+    with _user_errors():
+        kw["splits"] = _csv(kw["splits"])
+        kw["baselines"] = _csv(kw["baselines"])
+        kw["out_dir"] = kw.pop("out")
+        cfg = _apply(EvalConfig(model=model, show_progress=not quiet), kw)
+        report = run(cfg)
+    if as_json:
+        click.echo(report.to_json())
+        return
+    for s in report.splits:
+        click.echo(f"{s.name} ({s.n_states} states of {', '.join(s.objects)}):")
+        for m in s.methods:
+            click.echo(
+                f"  {m.method:<34} reward {m.mean_reward:9.3f}  regret {m.regret:8.3f}  "
+                f"score {fmt(m.normalised_score):>6}  top-1 {m.top1_hit_rate:.2f}  "
+                f"top-{m.top_k} {m.topk_hit_rate:.2f}  angle {m.angular_difference_mean_deg:5.1f}"
+                f" +- {m.angular_difference_std_deg:4.1f}"
+            )
+    for n in report.notes:
+        click.echo(f"note: {n}")
+    if cfg.out_dir is not None:
+        click.echo(f"report: {cfg.out_dir / 'report.md'}")
+
+
+# ------------------------------------------------------------------------------ predict
+@click.command("predict")
+@click.option("--model", type=click.Path(path_type=Path), required=True,
+              help="Checkpoint from `nbv-train train`.")
+@click.option("--cloud", type=click.Path(path_type=Path), default=None,
+              help="Initial view (.ply, .pcd or .npy, metres; camera or object frame).")
+@click.option("--yaw", "yaw_ticks", type=float, default=None,
+              help="Yaw of the initial view, motor ticks (with --cloud).")
+@click.option("--pitch", "pitch_ticks", type=float, default=None,
+              help="Pitch of the initial view, motor ticks (with --cloud).")
+@click.option("--recording", type=click.Path(path_type=Path), default=None,
+              help="Take the initial view from this recording file instead.")
+@click.option("--capture", "capture_index", type=int, default=None,
+              help="Capture index in --recording.")
+@click.option("--top-k", type=int, default=5, show_default=True,
+              help="How many ranked views to show.")
+@click.option("--json", "as_json", is_flag=True, help="Print the prediction as JSON.")
+def predict_cmd(*, model: Path, cloud: Path | None, yaw_ticks: float | None,
+                pitch_ticks: float | None, recording: Path | None, capture_index: int | None,
+                top_k: int, as_json: bool) -> None:
+    """Predict the next best view of an initial view.
+
+    Examples: nbv-train predict --model model.pt --cloud view.ply --yaw 2048 --pitch 1800;
+    nbv-train predict --model model.pt --recording rec/obj_0000.mcap --capture 12
+    """
+    from trainer.policy.predict import NbvPredictor, read_capture, read_cloud
+
+    if (cloud is None) == (recording is None):
+        raise click.UsageError("give either --cloud (with --yaw and --pitch) or --recording "
+                               "(with --capture)")
+    with _user_errors():
+        predictor = NbvPredictor.load(model)
+        if cloud is not None:
+            if yaw_ticks is None or pitch_ticks is None:
+                raise click.UsageError("--cloud needs --yaw and --pitch (motor ticks)")
+            points = read_cloud(cloud)
+        else:
+            assert recording is not None
+            if capture_index is None:
+                raise click.UsageError("--recording needs --capture N")
+            cap = read_capture(recording, capture_index)
+            if cap.rig != predictor.grid.rig:
+                click.echo("warning: the recording's rig geometry differs from the model's; "
+                           "its ticks are read with the model's", err=True)
+            points = cap.points_m.astype(np.float64)
+            yaw_ticks, pitch_ticks = cap.yaw_ticks, cap.pitch_ticks
+        pred = predictor.predict(points, yaw_ticks, pitch_ticks, top_k)
+    if as_json:
+        click.echo(pred.to_json())
+        return
+    grid = predictor.grid
+    yi, pj = grid.split(pred.initial_action)
+    click.echo(f"initial view: bucket {pred.initial_action} (yaw {yi}, pitch {pj}), "
+               f"{pred.n_points} points; beta0 {list(pred.beta0)}, beta1 {list(pred.beta1)} "
+               f"at radii {list(pred.radii_m)} m")
+    b = pred.best
+    click.echo(f"next best view: bucket {b.action} (yaw {b.yaw_bucket}, pitch {b.pitch_bucket})"
+               f" at yaw {b.yaw_deg:.1f} deg, pitch {b.pitch_deg:.1f} deg = ticks "
+               f"({b.yaw_ticks}, {b.pitch_ticks}); predicted reward {b.predicted_value:.3f}")
+    click.echo(f"{'rank':>4} {'bucket':>6} {'yaw,pitch':>9} {'yaw deg':>8} {'pitch deg':>9} "
+               f"{'ticks':>12} {'value':>9}")
+    for i, c in enumerate(pred.ranked, 1):
+        ticks = f"{c.yaw_ticks},{c.pitch_ticks}"
+        click.echo(f"{i:>4} {c.action:>6} {f'{c.yaw_bucket},{c.pitch_bucket}':>9} "
+                   f"{c.yaw_deg:>8.1f} {c.pitch_deg:>9.1f} {ticks:>12} "
+                   f"{c.predicted_value:>9.3f}")
 
 
 def register(group: click.Group) -> None:
-    """Add this module's commands to ``group``."""
+    """Add ``train``, ``eval`` and ``predict`` to ``group``."""
+    group.add_command(train_cmd)
+    group.add_command(eval_cmd)
+    group.add_command(predict_cmd)

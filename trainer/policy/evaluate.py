@@ -1,0 +1,372 @@
+"""Evaluation of a trained policy against baselines, on the same states.
+
+Splits (from the checkpoint): ``train`` (the training states), ``heldout_views``
+(held-out initial views of the training objects) and ``heldout_objects`` (every object
+of the evaluated tables the policy was not trained on). Per split and method: mean
+reward, oracle and regret, normalised score, top-1/top-k hit rates, Spearman
+correlation, angular difference to the initial view, choice frequencies, and (with a
+view store) the coverage gain. ``run(cfg)`` also writes the report when asked.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+from tqdm import tqdm
+
+from trainer.errors import ConfigError, DataError
+from trainer.policy.baselines import (
+    BASELINE_NAMES,
+    Baseline,
+    BestFixedBaseline,
+    NewSurfaceBaseline,
+    OffsetBaseline,
+    RandomBaseline,
+)
+from trainer.policy.checkpoint import Checkpoint, CycleRecord
+from trainer.policy.dataset import StateSet, build_states, encode_states, load_tables
+from trainer.policy.geometry import angle_matrix_deg, coverage_gain_matrix
+from trainer.policy.metrics import MethodMetrics, choose, compute_metrics
+from trainer.policy.train import greedy_values
+from trainer.tables import ObjectTable
+
+log = logging.getLogger(__name__)
+
+SPLITS = ("train", "heldout_views", "heldout_objects")
+SPLIT_DESCRIPTIONS = {
+    "train": "training states (initial views the policy was trained on)",
+    "heldout_views": "held-out initial views of the training objects",
+    "heldout_objects": "objects the policy was not trained on",
+}
+
+Clouds = Mapping[str, Mapping[int, NDArray[np.float32]]]  # object -> bucket -> cloud
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """What to evaluate, against which baselines, and where the report goes."""
+
+    model: Path
+    db: Path | None = None  # default: the tables the model was trained on
+    view_store: Path | None = None  # registered views: new-surface baseline, coverage gain
+    out_dir: Path | None = None  # write report.md, metrics.json and plots here
+    splits: tuple[str, ...] = SPLITS
+    baselines: tuple[str, ...] = BASELINE_NAMES
+    offset_yaw_deg: float = 180.0
+    offset_pitch_deg: float = 0.0
+    new_surface_distance_m: float = 0.002
+    new_surface_sample_points: int = 1000
+    coverage_voxel_m: float = 0.005
+    top_k: int = 5
+    max_states_per_split: int | None = None  # seeded subset (the same for every method)
+    n_heatmaps: int = 4
+    seed: int = 0
+    show_progress: bool = True
+
+    def __post_init__(self) -> None:
+        bad = [s for s in self.splits if s not in SPLITS]
+        if bad:
+            raise ConfigError(f"unknown splits {bad}; choose from {list(SPLITS)}")
+        bad = [b for b in self.baselines if b not in BASELINE_NAMES]
+        if bad:
+            raise ConfigError(f"unknown baselines {bad}; choose from {list(BASELINE_NAMES)}")
+        if self.top_k < 1:
+            raise ConfigError(f"top_k must be >= 1, got {self.top_k}")
+        for name in ("new_surface_distance_m", "coverage_voxel_m"):
+            if getattr(self, name) <= 0.0:
+                raise ConfigError(f"{name} must be > 0, got {getattr(self, name)}")
+        if self.max_states_per_split is not None and self.max_states_per_split < 1:
+            raise ConfigError(
+                f"max_states_per_split must be >= 1, got {self.max_states_per_split}"
+            )
+
+
+@dataclass(frozen=True)
+class PaperReference:
+    """Figures the paper reports (Collander et al., ICRA 2021, Experimental Results)."""
+
+    angular_difference_mean_deg: float = 61.8
+    angular_difference_std_deg: float = 19.2
+    angular_difference_tests: int = 160  # 16 ShapeNet objects x 10 initial views
+    most_chosen_yaw_bucket: int = 17
+    most_chosen_pitch_bucket: int = 3
+    most_chosen_share: float = 0.42
+
+
+@dataclass(frozen=True)
+class SplitReport:
+    name: str
+    description: str
+    objects: tuple[str, ...]
+    n_states: int
+    methods: tuple[MethodMetrics, ...]
+
+    def method(self, name: str) -> MethodMetrics:
+        for m in self.methods:
+            if m.method == name:
+                return m
+        raise KeyError(f"no method {name!r} in split {self.name!r}")
+
+
+@dataclass(frozen=True)
+class HeatmapSample:
+    """Predicted and true values of every action of one state (reward units)."""
+
+    split: str
+    object_name: str
+    initial_action: int
+    predicted: tuple[float, ...]
+    rewards: tuple[float, ...]  # NaN where masked
+    chosen_action: int  # the policy's NBV
+    oracle_action: int
+
+
+@dataclass(frozen=True)
+class EvalReport:
+    model: str
+    db: str
+    view_store: str | None
+    mode: str
+    alpha: float
+    cycles_done: int
+    n_yaw: int
+    n_pitch: int
+    training_objects: tuple[str, ...]
+    policy_name: str
+    splits: tuple[SplitReport, ...]
+    samples: tuple[HeatmapSample, ...]
+    history: tuple[CycleRecord, ...]
+    paper: PaperReference
+    notes: tuple[str, ...]
+
+    def split(self, name: str) -> SplitReport:
+        for s in self.splits:
+            if s.name == name:
+                return s
+        raise KeyError(f"no split {name!r} in the report")
+
+    def to_json(self) -> str:
+        """JSON (NaN and infinities as null)."""
+        return json.dumps(_jsonable(asdict(self)), indent=1, allow_nan=False)
+
+
+def _jsonable(v: Any) -> Any:
+    if isinstance(v, float):
+        return v if math.isfinite(v) else None
+    if isinstance(v, dict):
+        return {k: _jsonable(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_jsonable(x) for x in v]
+    return v
+
+
+# --------------------------------------------------------------------------- running
+def load_clouds(path: Path, objects: tuple[str, ...], n_actions: int) -> dict[str, dict[int, Any]]:
+    """Registered object-frame views of ``objects`` from the TUR view store."""
+    from trainer.viewstore import ViewStore  # type: ignore[import-not-found, unused-ignore]
+
+    store = ViewStore.open(path)
+    out: dict[str, dict[int, Any]] = {}
+    for obj in objects:
+        views = store.views(obj)
+        if views.grid.n_actions != n_actions:
+            raise DataError(
+                f"view store {path}: {obj!r} has {views.grid.n_actions} buckets, the model "
+                f"{n_actions}"
+            )
+        out[obj] = dict(views.clouds)
+    return out
+
+
+def run(cfg: EvalConfig) -> EvalReport:
+    """Evaluate the checkpoint at ``cfg.model``; write the report if ``cfg.out_dir``."""
+    ck = Checkpoint.load(cfg.model)
+    db = cfg.db or ck.config.db
+    tables = load_tables(db)
+    clouds = None
+    if cfg.view_store is not None:
+        clouds = load_clouds(cfg.view_store, tuple(sorted(tables)), ck.n_actions)
+    report = evaluate(ck, tables, cfg, clouds, db_label=str(db))
+    if cfg.out_dir is not None:
+        from trainer.policy.report import write_report
+
+        write_report(report, cfg.out_dir)
+    return report
+
+
+def evaluate(
+    ck: Checkpoint,
+    tables: Mapping[str, ObjectTable],
+    cfg: EvalConfig,
+    clouds: Clouds | None = None,
+    db_label: str = "",
+) -> EvalReport:
+    """Metrics of the policy and the baselines on every split of ``tables``."""
+    tc = ck.config
+    grid = tc.grid
+    states = build_states(tables, tc.alpha, tc.allow_same_view)
+    if states.radii_m != ck.radii_m:
+        raise DataError(f"tables have radii {states.radii_m}, the model {ck.radii_m}")
+    if states.n_actions != ck.n_actions:
+        raise DataError(f"tables have {states.n_actions} actions, the model {ck.n_actions}")
+    angles = angle_matrix_deg(grid)
+    net = ck.build_network()
+    obs = torch.from_numpy(encode_states(states, grid, tc.observation, ck.normalisation))
+    values = greedy_values(net, obs).numpy().astype(np.float64) * ck.normalisation.reward_scale
+    policy_name = f"policy ({tc.mode})"
+
+    notes: list[str] = []
+    baselines: list[Baseline] = []
+    for b in cfg.baselines:
+        if b == "random":
+            baselines.append(RandomBaseline(cfg.seed))
+        elif b == "best_fixed":
+            baselines.append(BestFixedBaseline(tuple(ck.train_action_mean_reward)))
+        elif b == "offset":
+            baselines.append(
+                OffsetBaseline(grid, angles, cfg.offset_yaw_deg, cfg.offset_pitch_deg)
+            )
+        elif b == "new_surface":
+            if clouds is None:
+                notes.append("no view store given: the new-surface baseline is not evaluated")
+            else:
+                baselines.append(
+                    NewSurfaceBaseline(
+                        clouds, cfg.new_surface_distance_m, cfg.new_surface_sample_points,
+                        cfg.seed,
+                    )
+                )
+    if clouds is None:
+        notes.append("no view store given: coverage gain is not evaluated")
+
+    rng = np.random.default_rng(cfg.seed)
+    split_idx = _split_indices(states, ck)
+    reports: list[SplitReport] = []
+    chosen_by_split: dict[str, tuple[NDArray[np.int64], NDArray[np.int64]]] = {}
+    for name in tqdm(cfg.splits, desc="evaluate", unit="split", disable=not cfg.show_progress):
+        idx = split_idx[name]
+        if cfg.max_states_per_split is not None and idx.size > cfg.max_states_per_split:
+            idx = np.sort(rng.choice(idx, cfg.max_states_per_split, replace=False))
+        if idx.size == 0:
+            notes.append(f"split {name!r} is empty: not evaluated")
+            continue
+        sub = states.subset(idx)
+        coverage = None
+        if clouds is not None:
+            coverage = _coverage(sub, clouds, cfg.coverage_voxel_m)
+        methods: list[MethodMetrics] = []
+
+        def add(method: str, scores: NDArray[np.float64], sub: StateSet = sub,
+                coverage: NDArray[np.float64] | None = coverage,
+                into: list[MethodMetrics] = methods) -> NDArray[np.int64]:
+            chosen = choose(scores, sub.mask)
+            into.append(
+                compute_metrics(
+                    method, chosen, sub.rewards, sub.mask, initial=sub.action,
+                    angles_deg=angles, n_pitch=grid.n_pitch, scores=scores,
+                    coverage=coverage, top_k=cfg.top_k,
+                )
+            )
+            return chosen
+
+        policy_chosen = add(policy_name, values[idx])
+        chosen_by_split[name] = (idx, policy_chosen)
+        add("oracle", np.where(sub.mask, sub.rewards, -np.inf))
+        for baseline in baselines:
+            scores = baseline.scores(sub)
+            usable = (sub.mask & np.isfinite(scores)).any(axis=1)
+            if not usable.all():
+                notes.append(
+                    f"{baseline.name} on {name}: {int((~usable).sum())} states without "
+                    "scores (missing views): not evaluated there"
+                )
+                continue
+            add(baseline.name, scores)
+        reports.append(
+            SplitReport(
+                name, SPLIT_DESCRIPTIONS[name],
+                tuple(sorted({states.object_names[int(o)] for o in sub.object_idx})),
+                sub.n_states, tuple(methods),
+            )
+        )
+    samples = _heatmap_samples(states, values, chosen_by_split, cfg.n_heatmaps, rng)
+    return EvalReport(
+        model=str(cfg.model),
+        db=db_label,
+        view_store=None if cfg.view_store is None else str(cfg.view_store),
+        mode=tc.mode,
+        alpha=tc.alpha,
+        cycles_done=ck.cycles_done,
+        n_yaw=grid.n_yaw,
+        n_pitch=grid.n_pitch,
+        training_objects=ck.training_objects,
+        policy_name=policy_name,
+        splits=tuple(reports),
+        samples=samples,
+        history=tuple(ck.history),
+        paper=PaperReference(),
+        notes=tuple(notes),
+    )
+
+
+def _split_indices(states: StateSet, ck: Checkpoint) -> dict[str, NDArray[np.int64]]:
+    trained = set(ck.training_objects)
+    other = np.array(
+        [i for i, (o, _) in enumerate(states.keys()) if o not in trained], dtype=np.int64
+    )
+    return {
+        "train": states.select(ck.train_states),
+        "heldout_views": states.select(ck.heldout_view_states),
+        "heldout_objects": other,
+    }
+
+
+def _coverage(sub: StateSet, clouds: Clouds, voxel_m: float) -> NDArray[np.float64]:
+    out = np.full((sub.n_states, sub.n_actions), np.nan)
+    for o, obj in enumerate(sub.object_names):
+        rows = np.flatnonzero(sub.object_idx == o)
+        if rows.size and obj in clouds:
+            out[rows] = coverage_gain_matrix(clouds[obj], sub.action[rows], sub.n_actions, voxel_m)
+    return out
+
+
+def _heatmap_samples(
+    states: StateSet,
+    values: NDArray[np.float64],
+    chosen_by_split: Mapping[str, tuple[NDArray[np.int64], NDArray[np.int64]]],
+    n: int,
+    rng: np.random.Generator,
+) -> tuple[HeatmapSample, ...]:
+    """Up to ``n`` states, round robin over the splits (held-out objects first)."""
+    order = [s for s in ("heldout_objects", "heldout_views", "train") if s in chosen_by_split]
+    pools = {s: list(rng.permutation(chosen_by_split[s][0].size)) for s in order}
+    out: list[HeatmapSample] = []
+    while len(out) < n and any(pools.values()):
+        for s in order:
+            if len(out) >= n or not pools[s]:
+                continue
+            j = int(pools[s].pop())
+            idx, chosen = chosen_by_split[s]
+            i = int(idx[j])
+            r = np.where(states.mask[i], states.rewards[i], np.nan)
+            out.append(
+                HeatmapSample(
+                    split=s,
+                    object_name=states.object_names[int(states.object_idx[i])],
+                    initial_action=int(states.action[i]),
+                    predicted=tuple(float(v) for v in values[i]),
+                    rewards=tuple(float(v) for v in r),
+                    chosen_action=int(chosen[j]),
+                    oracle_action=int(np.nanargmax(np.where(states.mask[i], r, -np.inf))),
+                )
+            )
+    return tuple(out)

@@ -1,0 +1,254 @@
+"""Next-best-view prediction from a trained checkpoint (CLI and the daemon's closed loop).
+
+>>> p = NbvPredictor.load(Path("model.pt"))
+>>> nbv = p.predict(points_m, yaw_ticks=2048, pitch_ticks=2048, top_k=5)
+>>> nbv.best.yaw_ticks, nbv.best.pitch_ticks
+
+The initial view's Betti numbers are computed on the fly with the topology engine
+(``trainer.topology.compute_betti``) at the radii the model was trained with. Betti
+numbers are invariant under rigid motions, so the cloud may be in the camera or the
+object frame.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+
+from recordings.rig import RigGeometry
+from trainer.errors import ConfigError, DataError
+from trainer.policy.checkpoint import Checkpoint
+from trainer.policy.dataset import encode
+from trainer.policy.network import masked_topk
+
+
+class BettiLike(Protocol):
+    """What the topology engine returns (``trainer.topology.BettiNumbers``)."""
+
+    @property
+    def beta0(self) -> Sequence[int]: ...
+
+    @property
+    def beta1(self) -> Sequence[int]: ...
+
+
+BettiFn = Callable[[NDArray[np.float64], tuple[float, ...]], BettiLike]
+
+
+def _default_betti_fn(points_m: NDArray[np.float64], radii_m: tuple[float, ...]) -> BettiLike:
+    from trainer.topology import compute_betti  # type: ignore[import-not-found, unused-ignore]
+
+    result: BettiLike = compute_betti(points_m, radii_m)
+    return result
+
+
+@dataclass(frozen=True)
+class ActionChoice:
+    """One candidate next view: its bucket, centre angles and motor ticks."""
+
+    action: int
+    yaw_bucket: int
+    pitch_bucket: int
+    yaw_deg: float  # axis angle of the bucket centre
+    pitch_deg: float
+    yaw_ticks: int  # motor ticks of the bucket centre
+    pitch_ticks: int
+    predicted_value: float  # predicted reward V(initial U view) - V(initial)
+
+
+@dataclass(frozen=True)
+class NbvPrediction:
+    """The ranked next views (best first) for one initial view."""
+
+    ranked: tuple[ActionChoice, ...]
+    initial_action: int
+    initial_yaw_ticks: float
+    initial_pitch_ticks: float
+    radii_m: tuple[float, ...]
+    beta0: tuple[int, ...]
+    beta1: tuple[int, ...]
+    n_points: int
+
+    @property
+    def best(self) -> ActionChoice:
+        return self.ranked[0]
+
+    @property
+    def alternatives(self) -> tuple[ActionChoice, ...]:
+        return self.ranked[1:]
+
+    def to_json(self) -> str:
+        d = asdict(self)
+        d["best"] = asdict(self.best)
+        return json.dumps(d, indent=1)
+
+
+class NbvPredictor:
+    """A loaded policy that maps an initial view to its next best views."""
+
+    def __init__(self, checkpoint: Checkpoint, betti_fn: BettiFn | None = None) -> None:
+        self.checkpoint = checkpoint
+        self.config = checkpoint.config
+        self.grid = checkpoint.config.grid
+        self.net = checkpoint.build_network()
+        self._betti_fn = betti_fn or _default_betti_fn
+
+    @classmethod
+    def load(cls, path: Path, betti_fn: BettiFn | None = None) -> NbvPredictor:
+        return cls(Checkpoint.load(path), betti_fn)
+
+    @property
+    def radii_m(self) -> tuple[float, ...]:
+        return self.checkpoint.radii_m
+
+    # ------------------------------------------------------------------ API
+    def predict(
+        self,
+        points_m: NDArray[np.floating[Any]],
+        yaw_ticks: float,
+        pitch_ticks: float,
+        top_k: int = 5,
+        *,
+        allowed: NDArray[np.bool_] | None = None,
+    ) -> NbvPrediction:
+        """NBV of the initial view ``points_m`` (N, 3, metres) seen at this pose."""
+        pts = np.asarray(points_m, dtype=np.float64)
+        if pts.ndim != 2 or pts.shape[1] != 3:
+            raise DataError(f"points_m must be (N, 3), got shape {pts.shape}")
+        if not np.isfinite(pts).all():
+            raise DataError("points_m has non-finite coordinates")
+        b = self._betti_fn(pts, self.radii_m)
+        return self.predict_from_betti(
+            b.beta0, b.beta1, yaw_ticks, pitch_ticks, top_k, allowed=allowed,
+            n_points=pts.shape[0],
+        )
+
+    def values(self, beta0: Sequence[int], beta1: Sequence[int], yaw_ticks: float,
+               pitch_ticks: float) -> NDArray[np.float64]:
+        """(A,) predicted reward of every action, in reward units."""
+        R = len(self.radii_m)
+        if len(beta0) != R or len(beta1) != R:
+            raise DataError(
+                f"need Betti numbers at {R} radii {self.radii_m}, got {len(beta0)} and "
+                f"{len(beta1)}"
+            )
+        betti = np.stack([np.asarray(beta0, float), np.asarray(beta1, float)], axis=-1)[None]
+        yaw = np.array([self.grid.yaw_axis.angle_rad(yaw_ticks)])
+        pitch = np.array([self.grid.pitch_axis.angle_rad(pitch_ticks)])
+        x = encode(betti, yaw, pitch, grid=self.grid, cfg=self.config.observation,
+                   norm=self.checkpoint.normalisation)
+        with torch.inference_mode():
+            v = self.net(torch.from_numpy(x))[0].numpy().astype(np.float64)
+        return np.asarray(v * self.checkpoint.normalisation.reward_scale)
+
+    def predict_from_betti(
+        self,
+        beta0: Sequence[int],
+        beta1: Sequence[int],
+        yaw_ticks: float,
+        pitch_ticks: float,
+        top_k: int = 5,
+        *,
+        allowed: NDArray[np.bool_] | None = None,
+        n_points: int = 0,
+    ) -> NbvPrediction:
+        """As :meth:`predict`, from the initial view's Betti numbers."""
+        if top_k < 1:
+            raise ConfigError(f"top_k must be >= 1, got {top_k}")
+        initial = self.grid.bucket_of(yaw_ticks, pitch_ticks)
+        if initial is None:
+            ax = self.grid.pitch_axis
+            raise ConfigError(
+                f"pitch {pitch_ticks} ticks is outside the pitch limits "
+                f"{ax.min_ticks}..{ax.max_ticks}"
+            )
+        v = self.values(beta0, beta1, yaw_ticks, pitch_ticks)
+        mask = np.ones(v.shape[0], dtype=bool) if allowed is None else np.asarray(allowed, bool)
+        if mask.shape != v.shape:
+            raise ConfigError(f"allowed must have shape {v.shape}, got {mask.shape}")
+        if not self.config.allow_same_view:
+            mask = mask.copy()
+            mask[initial] = False
+        if not mask.any():
+            raise ConfigError("no allowed action to choose from")
+        vals, idx = masked_topk(torch.from_numpy(v), torch.from_numpy(mask), top_k)
+        ranked = tuple(
+            self.choice(int(a), float(val))
+            for a, val in zip(idx.tolist(), vals.tolist(), strict=True)
+            if math.isfinite(val)
+        )
+        return NbvPrediction(
+            ranked=ranked,
+            initial_action=initial,
+            initial_yaw_ticks=float(yaw_ticks),
+            initial_pitch_ticks=float(pitch_ticks),
+            radii_m=self.radii_m,
+            beta0=tuple(int(b) for b in beta0),
+            beta1=tuple(int(b) for b in beta1),
+            n_points=int(n_points),
+        )
+
+    def choice(self, action: int, value: float) -> ActionChoice:
+        yi, pj = self.grid.split(action)
+        yaw, pitch = self.grid.centre_angles_rad(action)
+        yt, pt = self.grid.centre_ticks(action)
+        return ActionChoice(
+            action, yi, pj, math.degrees(yaw), math.degrees(pitch), yt, pt, value
+        )
+
+
+# --------------------------------------------------------------------------- inputs
+def read_cloud(path: Path) -> NDArray[np.float64]:
+    """An (N, 3) cloud from .npy, .ply or .pcd (the latter two with open3d)."""
+    if not path.is_file():
+        raise DataError(f"cloud file {path} does not exist")
+    suffix = path.suffix.lower()
+    if suffix == ".npy":
+        pts = np.load(path, allow_pickle=False)
+    elif suffix in (".ply", ".pcd"):
+        import open3d as o3d
+
+        pcd = o3d.io.read_point_cloud(path)
+        pts = np.asarray(pcd.points)
+    else:
+        raise DataError(f"{path}: unsupported cloud format {suffix!r} (use .ply, .pcd or .npy)")
+    pts = np.asarray(pts, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3 or pts.shape[0] == 0:
+        raise DataError(f"{path}: expected a non-empty (N, 3) cloud, got shape {pts.shape}")
+    return pts
+
+
+@dataclass(frozen=True)
+class CaptureInput:
+    """The initial view taken from a recording."""
+
+    points_m: NDArray[np.float32]  # camera frame, as recorded (Betti numbers are rigid-invariant)
+    yaw_ticks: int  # read back after the move
+    pitch_ticks: int
+    object_name: str
+    rig: RigGeometry  # the session's rig geometry
+
+
+def read_capture(path: Path, index: int) -> CaptureInput:
+    """Capture ``index`` of a recording (a session directory or one segment file)."""
+    from recordings.reader import open_session
+
+    session = open_session(path)
+    for cap in session.captures():
+        if cap.index == index:
+            if not cap.ok:
+                raise DataError(f"{path}: capture {index} failed ({cap.failure_reason})")
+            if cap.points_m.shape[0] == 0:
+                raise DataError(f"{path}: capture {index} has no points")
+            return CaptureInput(
+                cap.points_m, cap.yaw_ticks, cap.pitch_ticks, cap.object_name, session.meta.rig
+            )
+    raise DataError(f"{path}: no complete capture with index {index}")

@@ -1,0 +1,327 @@
+"""Training of the bandit policy from the Betti hash table.
+
+Two modes (``TrainConfig.mode``):
+
+* ``paper`` (the paper's protocol): every cycle, ``train_batches`` batches of
+  ``batch_size`` random (object, initial view) states train the network on the reward
+  labels of all (valid) output nodes with a masked MSE; then ``test_batches`` batches
+  are run with epsilon = 0 and the mean reward of the chosen action is recorded.
+* ``online`` (a true multi-armed bandit): only the reward of the action taken is
+  observed; actions are epsilon-greedy with epsilon decaying on a schedule, and the
+  loss is on the chosen action only.
+
+Speed: all observations, rewards and masks are tensors built once; every random draw
+of a cycle (state indices, dropout masks, exploration) is made up front from one
+seeded :class:`torch.Generator`, so the inner loop is a forward, a backward and an
+optimiser step. The test batches run in eval mode, where batch norm uses its running
+statistics and samples are independent, so they are evaluated as one large batch
+(identical to 512 separate batches). Every RNG state is saved at cycle boundaries:
+``--resume`` continues exactly as an uninterrupted run.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+from torch import Tensor
+from tqdm import tqdm
+
+from trainer.errors import ConfigError, DataError
+from trainer.policy.checkpoint import Checkpoint, CycleRecord
+from trainer.policy.config import TrainConfig
+from trainer.policy.dataset import (
+    Normalisation,
+    StateSet,
+    build_states,
+    encode_states,
+    fit_normalisation,
+    load_tables,
+    split_views,
+)
+from trainer.policy.network import PolicyNetwork, masked_argmax
+from trainer.tables import ObjectTable
+
+log = logging.getLogger(__name__)
+
+#: Samples per forward pass when evaluating many states at once (bounds memory).
+EVAL_CHUNK = 8192
+
+
+@dataclass(frozen=True)
+class TrainResult:
+    """Outcome of :func:`run` / :func:`train`."""
+
+    checkpoint: Path
+    mode: str
+    cycles_done: int
+    history: tuple[CycleRecord, ...]
+    n_train_states: int
+    n_test_states: int
+    test_states_source: str  # "heldout_views" or "train"
+    training_objects: tuple[str, ...]
+    seconds: float
+
+
+def run(cfg: TrainConfig) -> TrainResult:
+    """Load the tables at ``cfg.db`` and train (or resume) the policy."""
+    return train(cfg, load_tables(cfg.db))
+
+
+def training_objects(cfg: TrainConfig, tables: Mapping[str, ObjectTable]) -> tuple[str, ...]:
+    """The objects a run trains on: ``cfg.objects`` or all but the held-out ones."""
+    unknown = [n for n in (*cfg.objects, *cfg.split.heldout_objects) if n not in tables]
+    if unknown:
+        raise ConfigError(f"objects not in the table: {unknown} (have {sorted(tables)})")
+    names = cfg.objects or tuple(n for n in sorted(tables) if n not in cfg.split.heldout_objects)
+    if not names:
+        raise ConfigError(
+            f"no training objects left after holding out {list(cfg.split.heldout_objects)}"
+        )
+    return tuple(names)
+
+
+@dataclass(frozen=True)
+class PreparedData:
+    """The training states of a run, with their split and normalisation."""
+
+    states: StateSet
+    train_idx: NDArray[np.int64]
+    heldout_idx: NDArray[np.int64]
+    normalisation: Normalisation
+    observations: NDArray[np.float32]
+
+
+def prepare(cfg: TrainConfig, tables: Mapping[str, ObjectTable]) -> PreparedData:
+    grid = cfg.grid
+    objects = training_objects(cfg, tables)
+    states = build_states(tables, cfg.alpha, cfg.allow_same_view, objects)
+    if states.n_actions != grid.n_actions:
+        raise ConfigError(
+            f"the tables have {states.n_actions} actions, the grid n_yaw={cfg.n_yaw} x "
+            f"n_pitch={cfg.n_pitch} has {grid.n_actions}"
+        )
+    split = split_views(states, cfg.split)
+    norm = fit_normalisation(states.subset(split.train), cfg.observation)
+    obs = encode_states(states, grid, cfg.observation, norm)
+    return PreparedData(states, split.train, split.heldout_views, norm, obs)
+
+
+class _Loop:
+    """Tensors and state of one training run."""
+
+    def __init__(self, cfg: TrainConfig, data: PreparedData) -> None:
+        self.cfg = cfg
+        s = data.states
+        scale = data.normalisation.reward_scale
+        self.scale = scale
+        self.x = torch.from_numpy(data.observations)
+        self.m = torch.from_numpy(s.mask)
+        self.r = torch.from_numpy(np.where(s.mask, s.rewards / scale, 0.0).astype(np.float32))
+        self.oracle = torch.from_numpy((s.oracle_rewards() / scale).astype(np.float32))
+        self.random = torch.from_numpy((s.random_rewards() / scale).astype(np.float32))
+        self.train_idx = torch.from_numpy(data.train_idx.astype(np.int64))
+        use_heldout = cfg.test_on == "heldout_views" and data.heldout_idx.size > 0
+        self.test_source = "heldout_views" if use_heldout else "train"
+        self.test_idx = torch.from_numpy(
+            (data.heldout_idx if use_heldout else data.train_idx).astype(np.int64)
+        )
+        with torch.random.fork_rng():
+            torch.manual_seed(cfg.seed)
+            self.net = PolicyNetwork(self.x.shape[1], s.n_actions, cfg.network)
+        self.opt = torch.optim.Adam(
+            self.net.parameters(),
+            lr=cfg.learning_rate,
+            weight_decay=cfg.weight_decay,
+            fused=True,
+        )
+        self.gen = torch.Generator().manual_seed(cfg.seed)
+        self.step = 0
+        self.total_steps = cfg.cycles * cfg.train_batches
+
+    # --------------------------------------------------------------- one cycle
+    def cycle(self, number: int) -> CycleRecord:
+        cfg, g, net = self.cfg, self.gen, self.net
+        t0 = time.perf_counter()
+        T, B = cfg.train_batches, cfg.batch_size
+        n_actions = self.r.shape[1]
+        idx = self.train_idx[torch.randint(self.train_idx.numel(), (T, B), generator=g)]
+        drop = net.sample_dropout_masks((T, B), g)
+        xs, rs, ms = self.x[idx], self.r[idx], self.m[idx]
+        online = cfg.mode == "online"
+        if online:
+            explore_u = torch.rand((T, B), generator=g)
+            random_a = torch.multinomial(
+                ms.reshape(-1, n_actions).float(), 1, generator=g
+            ).view(T, B)
+        else:
+            ws = ms.float()
+            ws /= ws.sum(dim=(1, 2), keepdim=True).clamp_min(1.0)
+        losses = torch.empty(T)
+        rewards = torch.empty(T)
+        eps = 0.0
+        net.train()
+        for b in range(T):
+            p = net(xs[b], None if drop is None else [d[b] for d in drop])
+            if online:
+                eps = cfg.epsilon.value(self.step, self.total_steps)
+                with torch.no_grad():
+                    greedy = masked_argmax(p, ms[b])
+                a = torch.where(explore_u[b] < eps, random_a[b], greedy)[:, None]
+                target = rs[b].gather(1, a)
+                loss = (p.gather(1, a) - target).square().mean()
+            else:
+                loss = ((p - rs[b]).square() * ws[b]).sum()
+                with torch.no_grad():
+                    a = masked_argmax(p, ms[b])[:, None]
+                    target = rs[b].gather(1, a)
+            self.opt.zero_grad(set_to_none=True)
+            loss.backward()
+            self.opt.step()
+            losses[b] = loss.detach()
+            rewards[b] = target.mean()
+            self.step += 1
+        test_reward, test_oracle, test_random = self.test(cfg.test_batches * B)
+        return CycleRecord(
+            cycle=number,
+            train_loss=float(losses.mean()),
+            train_reward=float(rewards.mean()) * self.scale,
+            test_reward=test_reward,
+            test_oracle_reward=test_oracle,
+            test_random_reward=test_random,
+            epsilon=float(eps),
+            seconds=time.perf_counter() - t0,
+        )
+
+    def test(self, n: int) -> tuple[float, float, float]:
+        """Greedy (epsilon = 0) rewards of ``n`` random test states, in reward units."""
+        if n == 0:
+            return float("nan"), float("nan"), float("nan")
+        ti = self.test_idx[torch.randint(self.test_idx.numel(), (n,), generator=self.gen)]
+        self.net.eval()
+        total = 0.0
+        with torch.inference_mode():
+            for start in range(0, n, EVAL_CHUNK):
+                c = ti[start : start + EVAL_CHUNK]
+                a = masked_argmax(self.net(self.x[c]), self.m[c])
+                total += float(self.r[c].gather(1, a[:, None]).sum())
+            oracle = float(self.oracle[ti].mean())
+            random = float(self.random[ti].mean())
+        return total / n * self.scale, oracle * self.scale, random * self.scale
+
+
+def _checkpoint(
+    loop: _Loop, cfg: TrainConfig, data: PreparedData, history: list[CycleRecord], done: int
+) -> Checkpoint:
+    s = data.states
+    train_s = s.subset(data.train_idx)
+    with np.errstate(invalid="ignore"):
+        counts = train_s.mask.sum(axis=0)
+        sums = np.where(train_s.mask, train_s.rewards, 0.0).sum(axis=0)
+        mean_r = np.where(counts > 0, sums / np.maximum(counts, 1), np.nan)
+    return Checkpoint(
+        config=cfg,
+        model_state={k: v.detach().clone() for k, v in loop.net.state_dict().items()},
+        normalisation=data.normalisation,
+        radii_m=s.radii_m,
+        feature_names=cfg.observation.feature_names(s.radii_m),
+        n_actions=s.n_actions,
+        training_objects=s.object_names,
+        train_states=train_s.keys(),
+        heldout_view_states=s.subset(data.heldout_idx).keys(),
+        train_action_mean_reward=[float(v) for v in mean_r],
+        cycles_done=done,
+        steps_done=loop.step,
+        history=list(history),
+        optimizer_state=loop.opt.state_dict(),
+        generator_state=loop.gen.get_state(),
+    )
+
+
+def _restore(loop: _Loop, cfg: TrainConfig, data: PreparedData) -> tuple[list[CycleRecord], int]:
+    ck = Checkpoint.load(cfg.out)
+    diffs = cfg.differences(ck.config)
+    if diffs:
+        raise ConfigError(
+            f"cannot resume {cfg.out}: the configuration differs from the checkpoint's in "
+            f"{diffs}"
+        )
+    keys = data.states.subset(data.train_idx).keys()
+    if ck.training_objects != data.states.object_names or ck.train_states != keys:
+        raise DataError(
+            f"cannot resume {cfg.out}: the tables at {cfg.db} give other training states "
+            f"than the checkpoint's (objects {list(ck.training_objects)})"
+        )
+    if ck.optimizer_state is None or ck.generator_state is None:
+        raise DataError(f"cannot resume {cfg.out}: it has no optimiser or RNG state")
+    loop.net.load_state_dict(ck.model_state)
+    loop.opt.load_state_dict(ck.optimizer_state)
+    loop.gen.set_state(ck.generator_state)
+    loop.step = ck.steps_done
+    return list(ck.history), ck.cycles_done
+
+
+def train(cfg: TrainConfig, tables: Mapping[str, ObjectTable]) -> TrainResult:
+    """Train the policy on ``tables`` as ``cfg`` says; the checkpoint goes to ``cfg.out``."""
+    if cfg.out.exists() and not (cfg.resume or cfg.overwrite):
+        raise ConfigError(f"{cfg.out} exists: resume it (--resume) or replace it (--overwrite)")
+    if cfg.resume and not cfg.out.exists():
+        raise ConfigError(f"nothing to resume: {cfg.out} does not exist")
+    t_start = time.perf_counter()
+    threads_before = torch.get_num_threads()
+    torch.set_num_threads(cfg.num_threads)
+    try:
+        data = prepare(cfg, tables)
+        loop = _Loop(cfg, data)
+        history: list[CycleRecord] = []
+        done = 0
+        if cfg.resume:
+            history, done = _restore(loop, cfg, data)
+        log.info(
+            "training %s mode on %d states of %s (%d held-out views), test on %s",
+            cfg.mode, data.train_idx.size, list(data.states.object_names),
+            data.heldout_idx.size, loop.test_source,
+        )
+        bar = tqdm(
+            range(done, cfg.cycles),
+            initial=done,
+            total=cfg.cycles,
+            desc=f"train ({cfg.mode})",
+            unit="cycle",
+            disable=not cfg.show_progress,
+        )
+        for c in bar:
+            rec = loop.cycle(c + 1)
+            history.append(rec)
+            done = c + 1
+            bar.set_postfix(loss=f"{rec.train_loss:.3f}", test=f"{rec.test_reward:.2f}")
+            if done % cfg.checkpoint_every == 0 and done < cfg.cycles:
+                _checkpoint(loop, cfg, data, history, done).save(cfg.out)
+        bar.close()
+        _checkpoint(loop, cfg, data, history, done).save(cfg.out)
+    finally:
+        torch.set_num_threads(threads_before)
+    return TrainResult(
+        checkpoint=cfg.out,
+        mode=cfg.mode,
+        cycles_done=done,
+        history=tuple(history),
+        n_train_states=int(data.train_idx.size),
+        n_test_states=int(loop.test_idx.numel()),
+        test_states_source=loop.test_source,
+        training_objects=data.states.object_names,
+        seconds=time.perf_counter() - t_start,
+    )
+
+
+def greedy_values(net: PolicyNetwork, x: Tensor) -> Tensor:
+    """Eval-mode values of many observations, in chunks."""
+    net.eval()
+    with torch.inference_mode():
+        return torch.cat([net(x[i : i + EVAL_CHUNK]) for i in range(0, x.shape[0], EVAL_CHUNK)])
