@@ -186,6 +186,11 @@ class SegmentFile:
                 os.fsync(self._f.fileno())
         self.groups_written += 1
 
+    def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
+        """A metadata record after the preamble (e.g. recovery notes)."""
+        with self._io("write metadata"):
+            self._w.add_metadata(name, dict(data))
+
     def finish(self) -> None:
         """Write the summary and footer and close the file."""
         if self._closed or self.broken is not None:
