@@ -144,13 +144,13 @@ def test_export_ply_and_pcd(root: Path, tmp_path: Path) -> None:
     ply = tmp_path / "c2.ply"
     assert "100 points" in run("export", str(session), "--capture", "2", "--format", "ply",
                                "-o", str(ply))
-    pts = np.asarray(o3d.io.read_point_cloud(str(ply)).points)
+    pts = np.asarray(o3d.io.read_point_cloud(ply).points)
     np.testing.assert_allclose(pts, cap.points_m, atol=1e-6)
     pcd = tmp_path / "c2.pcd"
     run("export", str(list_segments(session)[0]), "--capture", "2", "--format", "pcd",
         "--frame", "object", "--ascii", "-o", str(pcd))
     assert pcd.read_text().startswith("# .PCD")
-    obj = np.asarray(o3d.io.read_point_cloud(str(pcd)).points)
+    obj = np.asarray(o3d.io.read_point_cloud(pcd).points)
     rig = open_session(session).meta.rig
     back = (obj - rig.object_from_camera(cap.yaw_ticks, cap.pitch_ticks)[:3, 3]) @ \
         rig.object_from_camera(cap.yaw_ticks, cap.pitch_ticks)[:3, :3]
