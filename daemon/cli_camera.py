@@ -1,9 +1,127 @@
-"""``nbv-capture`` subcommands: camera."""
+"""``nbv-capture`` subcommands: camera (``objects``, ``snapshot``)."""
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import click
+
+from daemon.errors import DaemonError
 
 
 def register(group: click.Group) -> None:
     """Add this module's commands to ``group``."""
+    group.add_command(objects_cmd)
+    group.add_command(snapshot_cmd)
+
+
+@click.command("objects")
+@click.option("--json", "as_json", is_flag=True, help="Print JSON (for scripts).")
+def objects_cmd(as_json: bool) -> None:
+    """List the simulated rig's object catalogue (held-out objects are marked)."""
+    from daemon.sim.objects import catalogue
+
+    specs = catalogue()
+    if as_json:
+        click.echo(json.dumps([{"name": s.name, "description": s.description,
+                                "held_out": s.held_out} for s in specs], indent=2))
+        return
+    width = max(len(s.name) for s in specs)
+    for s in specs:
+        mark = "held-out" if s.held_out else "train"
+        click.echo(f"{s.name:<{width}}  {mark:<8}  {s.description}")
+    n_held = sum(s.held_out for s in specs)
+    click.echo(f"{len(specs)} objects, {n_held} held out for evaluation on unseen shapes")
+
+
+def _ticks(axis_name: str) -> click.ParamType:
+    from recordings.rig import RigGeometry
+
+    axis = getattr(RigGeometry(), axis_name)
+    return click.IntRange(axis.min_ticks, axis.max_ticks)
+
+
+@click.command("snapshot")
+@click.option("--sim", is_flag=True,
+              help="Use the simulated D415 and rig (otherwise the real camera; there is "
+                   "never a silent fallback).")
+@click.option("--object", "object_name", metavar="NAME",
+              help="Catalogue object to render (--sim; see `nbv-capture objects`).")
+@click.option("--yaw", type=_ticks("yaw"), default=None, metavar="TICKS",
+              help="Yaw encoder ticks, 0..4095 (--sim; default 2048).")
+@click.option("--pitch", type=_ticks("pitch"), default=None, metavar="TICKS",
+              help="Pitch encoder ticks, 1024..3072 (--sim; default 2048).")
+@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path),
+              required=True, help="Cloud to write (.ply, camera frame, metres).")
+@click.option("--preview", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="PNG preview of the depth frame (default: OUTPUT with .png).")
+@click.option("--config", "config_path", type=click.Path(exists=True, dir_okay=False,
+              path_type=Path), default=None, help="Camera TOML (default: shipped d415.toml).")
+@click.option("--seed", type=int, default=0, show_default=True,
+              help="Seed of the simulated noise and pose error.")
+@click.option("--serial", default=None, help="Real camera serial number (default: first).")
+@click.option("--playback", type=click.Path(exists=True, dir_okay=False, path_type=Path),
+              default=None, help="Play a recorded .db3 file through the real camera driver.")
+def snapshot_cmd(  # noqa: PLR0917 - one parameter per click option
+        sim: bool, object_name: str | None, yaw: int | None, pitch: int | None,
+                 output: Path, preview: Path | None, config_path: Path | None, seed: int,
+                 serial: str | None, playback: Path | None) -> None:
+    """Grab one depth frame and write its cropped cloud (PLY) and a depth preview (PNG).
+
+    \b
+    Simulated:  nbv-capture snapshot --sim --object bunny --yaw 1024 --pitch 2300 -o c.ply
+    Real D415:  nbv-capture snapshot -o c.ply   (the rig is not moved)
+    """
+    from daemon.camera.config import load_camera_config
+    from daemon.camera.driver import CameraDriver
+    from daemon.camera.export import write_depth_png, write_ply
+    from recordings.rig import RigGeometry
+
+    if sim:
+        if object_name is None:
+            raise click.UsageError("--sim needs --object NAME (see `nbv-capture objects`)")
+        if serial is not None or playback is not None:
+            raise click.UsageError("--serial and --playback are for the real camera, not --sim")
+    elif yaw is not None or pitch is not None:
+        raise click.UsageError("--yaw/--pitch need --sim: the real camera does not move the "
+                               "rig (use the motor commands first)")
+    if output.suffix.lower() != ".ply":
+        raise click.BadParameter(f"{output} must end in .ply", param_hint="-o/--output")
+    preview = preview or output.with_suffix(".png")
+    rig = RigGeometry()
+    yaw_t = 2048 if yaw is None else yaw
+    pitch_t = 2048 if pitch is None else pitch
+    camera: CameraDriver
+    try:
+        config = load_camera_config(config_path)
+        if sim:
+            from daemon.camera.sim import SimCamera
+            from daemon.sim.objects import object_spec
+
+            object_spec(str(object_name))
+            camera = SimCamera(config, rig, str(object_name), lambda: (yaw_t, pitch_t),
+                               seed=seed)
+            source = f"simulated D415, object {object_name}, yaw {yaw_t}, pitch {pitch_t}"
+        else:
+            from daemon.camera.realsense import RealSenseCamera
+
+            camera = RealSenseCamera(config, rig, serial, playback_file=playback)
+            source = f"recorded file {playback}" if playback else "RealSense D415"
+        with camera:
+            frame = camera.capture()
+            source = source if sim else f"{source} {camera.serial}"
+    except DaemonError as exc:
+        raise click.ClickException(str(exc)) from exc
+    half = config.crop_half_extent(rig.crop_half_extent_m)
+    centre = tuple(float(c) for c in rig.object_centre_camera_m().round(4))
+    comments = {"source": source, "frame": "camera optical (x right, y down, z forward), m",
+                "crop": f"+-{half:g} m around the object centre {centre}"}
+    if sim:
+        comments.update(object=str(object_name), yaw_ticks=str(yaw_t), pitch_ticks=str(pitch_t),
+                        seed=str(seed))
+    write_ply(output, frame.points_m, comments)
+    write_depth_png(preview, frame.depth, frame.intrinsics.depth_scale_m, title=source)
+    click.echo(f"wrote {output} ({len(frame.points_m):,} points, camera frame, cropped "
+               f"+-{half:g} m) and {preview} ({frame.intrinsics.width}x"
+               f"{frame.intrinsics.height} depth)")
