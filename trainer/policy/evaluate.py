@@ -109,6 +109,7 @@ class SplitReport:
     objects: tuple[str, ...]
     n_states: int
     methods: tuple[MethodMetrics, ...]
+    states: tuple[tuple[str, int], ...]  # (object, initial bucket) of every state, in order
 
     def method(self, name: str) -> MethodMetrics:
         for m in self.methods:
@@ -295,7 +296,7 @@ def evaluate(
             SplitReport(
                 name, SPLIT_DESCRIPTIONS[name],
                 tuple(sorted({states.object_names[int(o)] for o in sub.object_idx})),
-                sub.n_states, tuple(methods),
+                sub.n_states, tuple(methods), tuple(sub.keys()),
             )
         )
     samples = _heatmap_samples(states, values, chosen_by_split, cfg.n_heatmaps, rng)

@@ -65,8 +65,7 @@ def plot_heatmap(sample: HeatmapSample, n_yaw: int, n_pitch: int, path: Path) ->
     fig, axes = plt.subplots(1, 2, figsize=(8.5, 6.5), layout="constrained")
     for ax, (title, vals) in zip(axes, panels, strict=True):
         grid, rows = _yaw_rolled(vals, n_yaw, n_pitch, yi0)
-        cmap = plt.get_cmap("viridis").copy()
-        cmap.set_bad("lightgray")
+        cmap = plt.get_cmap("viridis").with_extremes(bad="lightgray")
         im = ax.imshow(np.ma.masked_invalid(grid), cmap=cmap, aspect="auto", origin="lower")
         fig.colorbar(im, ax=ax, shrink=0.8)
 
