@@ -14,10 +14,12 @@ import logging
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, TypeVar
+from typing import TypeVar
 
+import serial
 from dynamixel_sdk import (
     COMM_PORT_BUSY,
+    COMM_RX_CORRUPT,
     COMM_SUCCESS,
     GroupSyncRead,
     GroupSyncWrite,
@@ -31,6 +33,15 @@ from daemon.motors.port import WaitingPortHandler
 
 log = logging.getLogger(__name__)
 
+try:
+    import termios
+
+    _PORT_ERRORS: tuple[type[BaseException], ...] = (
+        OSError, serial.SerialException, termios.error,
+    )  # fmt: skip
+except ImportError:  # pragma: no cover - not POSIX
+    _PORT_ERRORS = (OSError, serial.SerialException)
+
 T = TypeVar("T")
 
 
@@ -41,29 +52,6 @@ class IOCounters:
     transactions: int = 0
     retries: int = 0
     failures: int = 0
-
-
-class _StatusKeepingSyncRead(GroupSyncRead):
-    """GroupSyncRead that keeps each motor's error byte (the SDK's rxPacket drops it)."""
-
-    def __init__(self, port: Any, ph: Any, start_address: int, data_length: int) -> None:
-        super().__init__(port, ph, start_address, data_length)
-        self.errors: dict[int, int] = {}
-
-    def rxPacket(self) -> int:  # noqa: N802 (SDK name)
-        self.last_result = False
-        self.errors = {}
-        if not self.data_dict:
-            return -9000  # COMM_NOT_AVAILABLE
-        result = COMM_SUCCESS
-        for dxl_id in self.data_dict:
-            data, result, error = self.ph.readRx(self.port, dxl_id, self.data_length)
-            if result != COMM_SUCCESS:
-                return int(result)
-            self.data_dict[dxl_id] = data
-            self.errors[dxl_id] = int(error)
-        self.last_result = True
-        return int(result)
 
 
 class BusIO:
@@ -84,7 +72,7 @@ class BusIO:
         self.describe = describe
         self.alerts: set[int] = set()
         self.counters = IOCounters()
-        self._sync_reads: dict[tuple[int, int, tuple[int, ...]], _StatusKeepingSyncRead] = {}
+        self._sync_reads: dict[tuple[int, int, tuple[int, ...]], GroupSyncRead] = {}
 
     # ---- retry machinery -------------------------------------------------------------
     def _attempts(
@@ -99,7 +87,15 @@ class BusIO:
         last = ""
         for attempt in range(attempts):
             self.counters.transactions += 1
-            value, comm, error = call()
+            try:
+                value, comm, error = call()
+            except _PORT_ERRORS as exc:
+                self.port.release()
+                self.counters.failures += 1
+                raise MotorCommError(
+                    f"{who} on {self.port.port_name}: {what} failed: the serial port failed "
+                    f"({type(exc).__name__}: {exc})"
+                ) from exc
             if comm == COMM_SUCCESS:
                 if error & ALERT_BIT:
                     self.alerts.add(motor_id)
@@ -150,14 +146,34 @@ class BusIO:
         finally:
             self.retries = saved
 
+    def _rx_status(self, motor_id: int, n_params: int) -> tuple[bytes, int, int]:
+        """Receive ``motor_id``'s status packet with the SDK's rxPacket and check its length.
+
+        The SDK's readRx slices the requested length out of whatever packet arrives, so a
+        late reply to an earlier, longer read would pass as data; here a status packet
+        whose parameter count is not ``n_params`` counts as corrupt (and is retried).
+        """
+        while True:
+            rx, comm = self.ph.rxPacket(self.port, False)
+            if comm != COMM_SUCCESS:
+                return b"", int(comm), 0
+            if rx[4] == motor_id:
+                break
+        error = int(rx[8])
+        if error & ERROR_CODE_MASK:
+            return b"", COMM_SUCCESS, error
+        if (rx[5] | rx[6] << 8) != n_params + 4:  # instruction, error and CRC
+            return b"", COMM_RX_CORRUPT, 0
+        return bytes(rx[9 : 9 + n_params]), COMM_SUCCESS, error
+
     def read_block(self, motor_id: int, address: int, length: int) -> bytes:
         """``length`` bytes of the control table from ``address``."""
 
         def call() -> tuple[bytes, int, int]:
-            data, comm, error = self.ph.readTxRx(self.port, motor_id, address, length)
-            if comm == COMM_SUCCESS and not error & ERROR_CODE_MASK and len(data) != length:
-                return b"", -3002, 0  # COMM_RX_CORRUPT: short status
-            return bytes(data), int(comm), int(error)
+            comm = self.ph.readTx(self.port, motor_id, address, length)
+            if comm != COMM_SUCCESS:
+                return b"", int(comm), 0
+            return self._rx_status(motor_id, length)
 
         return self._attempts(f"READ {length} byte(s) at {address}", motor_id, call)
 
@@ -199,17 +215,20 @@ class BusIO:
         key = (address, length, tuple(motor_ids))
         group = self._sync_reads.get(key)
         if group is None:
-            group = _StatusKeepingSyncRead(self.port, self.ph, address, length)
+            group = GroupSyncRead(self.port, self.ph, address, length)
             for motor_id in motor_ids:
                 group.addParam(motor_id)
             self._sync_reads[key] = group
+
         def call() -> tuple[dict[int, bytes], int, int]:
-            comm = group.txRxPacket()
+            comm = group.txPacket()  # the SDK's SYNC READ; replies read below, with errors
             if comm != COMM_SUCCESS:
                 return {}, int(comm), 0
             out: dict[int, bytes] = {}
             for motor_id in motor_ids:
-                error = group.errors.get(motor_id, 0)
+                data, comm, error = self._rx_status(motor_id, length)
+                if comm != COMM_SUCCESS:
+                    return {}, comm, 0
                 if error & ALERT_BIT:
                     self.alerts.add(motor_id)
                 code = error & ERROR_CODE_MASK
@@ -222,9 +241,6 @@ class BusIO:
                         motor_id=motor_id,
                         error_code=code,
                     )
-                data = bytes(group.data_dict.get(motor_id, b""))
-                if len(data) != length:
-                    return {}, -3002, 0  # COMM_RX_CORRUPT
                 out[motor_id] = data
             return out, COMM_SUCCESS, 0
 

@@ -96,9 +96,14 @@ class VirtualBus:
         return out
 
     def _reply(
-        self, motor: VirtualMotor, inst: int, code: int, params: bytes = b""
+        self,
+        motor: VirtualMotor,
+        inst: int,
+        code: int,
+        params: bytes = b"",
+        level: int | None = None,
     ) -> list[Outgoing]:
-        level = motor.status_return_level
+        level = motor.status_return_level if level is None else level
         if inst != INST_PING and (level == 0 or (level == 1 and inst not in _READS)):
             return []
         packet = build_status(motor.motor_id, motor.error_byte(code), params)
@@ -168,7 +173,8 @@ class VirtualBus:
                 return self._reply(m, inst, StatusError.INSTRUCTION)
             address = p[0] | p[1] << 8
             writer = m.write if inst == INST_WRITE else m.reg_write
-            return self._reply(m, inst, writer(address, p[2:]))
+            level = m.status_return_level  # the level before this write decides its reply
+            return self._reply(m, inst, writer(address, p[2:]), level=level)
         if inst == INST_ACTION:
             return self._reply(m, inst, m.action())
         if inst == INST_REBOOT:

@@ -1,0 +1,252 @@
+"""The emulator process, driven by raw dynamixel-sdk calls over its pseudo-terminal."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator
+
+import pytest
+from dynamixel_sdk import (
+    COMM_RX_TIMEOUT,
+    COMM_SUCCESS,
+    GroupBulkRead,
+    GroupSyncRead,
+    GroupSyncWrite,
+    PacketHandler,
+)
+
+from daemon.motors.control_table import load_control_table
+from daemon.motors.hardware_status import ALERT_BIT, StatusError
+from daemon.motors.port import WaitingPortHandler
+from daemon.sim.dxl_emulator import EmulatorError, EmulatorProcess
+from daemon.sim.dxl_faults import Fault
+from daemon.sim.dxl_motor import VirtualMotorSpec
+
+T = load_control_table("XL430-W250")
+A = {name: T.item(name).address for name in (
+    "Model Number", "Firmware Version", "Baud Rate", "Homing Offset", "Moving Threshold",
+    "Max Position Limit", "Min Position Limit", "Torque Enable", "Hardware Error Status",
+    "Profile Velocity", "Goal Position", "Present Position", "Moving", "Present Temperature",
+    "Status Return Level", "Indirect Address 1", "Indirect Data 1", "Operating Mode",
+)}  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def emulator() -> Iterator[EmulatorProcess]:
+    motors = [VirtualMotorSpec(2, position_ticks=1000), VirtualMotorSpec(1, position_ticks=3000)]
+    with EmulatorProcess(motors=motors, time_scale=200.0) as emu:
+        yield emu
+
+
+@pytest.fixture
+def emu(emulator: EmulatorProcess) -> EmulatorProcess:
+    emulator.reset()
+    return emulator
+
+
+@pytest.fixture
+def sdk(emu: EmulatorProcess) -> Iterator[tuple[WaitingPortHandler, PacketHandler]]:
+    port = WaitingPortHandler(emu.port, latency_timer_ms=25)
+    assert port.setBaudRate(57600)
+    yield port, PacketHandler(2.0)
+    port.closePort()
+
+
+def test_ping_reports_model_and_firmware(sdk: tuple[WaitingPortHandler, PacketHandler]) -> None:
+    port, ph = sdk
+    model, comm, error = ph.ping(port, 2)
+    assert (model, comm, error) == (1060, COMM_SUCCESS, 0)
+    _, comm, _ = ph.ping(port, 9)
+    assert comm == COMM_RX_TIMEOUT
+    fw, comm, _ = ph.read1ByteTxRx(port, 1, A["Firmware Version"])
+    assert (fw, comm) == (46, COMM_SUCCESS)
+
+
+def test_broadcast_ping_lists_both_motors(emu: EmulatorProcess) -> None:
+    port = WaitingPortHandler(emu.port, latency_timer_ms=10)
+    assert port.setBaudRate(1_000_000)
+    ph = PacketHandler(2.0)
+    assert ph.ping(port, 2)[1] == COMM_RX_TIMEOUT  # nobody listens at 1 Mbps
+    assert port.setBaudRate(57600)
+    found, comm = ph.broadcastPing(port)
+    port.closePort()
+    assert comm == COMM_SUCCESS
+    assert found == {1: [1060, 46], 2: [1060, 46]}
+
+
+def test_status_errors(sdk: tuple[WaitingPortHandler, PacketHandler]) -> None:
+    port, ph = sdk
+    # out-of-range value -> data range error; nothing written
+    comm, error = ph.write4ByteTxRx(port, 2, A["Max Position Limit"], 5000)
+    assert (comm, error) == (COMM_SUCCESS, StatusError.DATA_RANGE)
+    assert ph.read4ByteTxRx(port, 2, A["Max Position Limit"])[0] == 4095
+    # value not in the allowed set
+    comm, error = ph.write1ByteTxRx(port, 2, A["Operating Mode"], 2)
+    assert error == StatusError.DATA_RANGE
+    # read-only item, undefined address, partial item -> access / data length errors
+    assert ph.write2ByteTxRx(port, 2, A["Model Number"], 1)[1] == StatusError.ACCESS
+    assert ph.write1ByteTxRx(port, 2, 14, 1)[1] == StatusError.ACCESS
+    assert ph.read1ByteTxRx(port, 2, 14)[2] == StatusError.ACCESS
+    assert ph.write2ByteTxRx(port, 2, A["Goal Position"], 100)[1] == StatusError.DATA_LENGTH
+    # EEPROM with torque on -> access error
+    assert ph.write1ByteTxRx(port, 2, A["Torque Enable"], 1) == (COMM_SUCCESS, 0)
+    comm, error = ph.write4ByteTxRx(port, 2, A["Min Position Limit"], 10)
+    assert error == StatusError.ACCESS
+    # goal outside the position limits -> data limit error
+    assert ph.write4ByteTxRx(port, 2, A["Goal Position"], 4096)[1] == StatusError.DATA_LIMIT
+    assert ph.write1ByteTxRx(port, 2, A["Torque Enable"], 0) == (COMM_SUCCESS, 0)
+    assert ph.write4ByteTxRx(port, 2, A["Max Position Limit"], 3000) == (COMM_SUCCESS, 0)
+    assert ph.write1ByteTxRx(port, 2, A["Torque Enable"], 1) == (COMM_SUCCESS, 0)
+    assert ph.write4ByteTxRx(port, 2, A["Goal Position"], 3001)[1] == StatusError.DATA_LIMIT
+    # unknown instruction -> instruction error
+    tx = [0] * 10
+    tx[4], tx[5], tx[6], tx[7] = 2, 3, 0, 0x7E
+    _, comm, error = ph.txRxPacket(port, tx)
+    assert (comm, error) == (COMM_SUCCESS, StatusError.INSTRUCTION)
+
+
+def test_replies_are_byte_stuffed(sdk: tuple[WaitingPortHandler, PacketHandler]) -> None:
+    port, ph = sdk
+    # Homing Offset -3 = FD FF FF FF, Moving Threshold 253 = FD: the block holds FF FF FD.
+    assert ph.write4ByteTxRx(port, 1, A["Homing Offset"], (1 << 32) - 3) == (COMM_SUCCESS, 0)
+    assert ph.write4ByteTxRx(port, 1, A["Moving Threshold"], 253) == (COMM_SUCCESS, 0)
+    data, comm, error = ph.readTxRx(port, 1, A["Homing Offset"], 8)
+    assert (comm, error) == (COMM_SUCCESS, 0)
+    assert bytes(data) == bytes.fromhex("FDFFFFFF FD000000".replace(" ", ""))
+
+
+def test_sync_write_moves_both_and_sync_read_sees_it(
+    emu: EmulatorProcess, sdk: tuple[WaitingPortHandler, PacketHandler]
+) -> None:
+    port, ph = sdk
+    for motor_id in (1, 2):
+        assert ph.write4ByteTxRx(port, motor_id, A["Profile Velocity"], 100) == (COMM_SUCCESS, 0)
+        assert ph.write1ByteTxRx(port, motor_id, A["Torque Enable"], 1) == (COMM_SUCCESS, 0)
+    writer = GroupSyncWrite(port, ph, A["Goal Position"], 4)
+    writer.addParam(2, list((2000).to_bytes(4, "little")))
+    writer.addParam(1, list((2500).to_bytes(4, "little")))
+    assert writer.txPacket() == COMM_SUCCESS
+    reader = GroupSyncRead(port, ph, A["Moving"], 14)
+    reader.addParam(2)
+    reader.addParam(1)
+    assert reader.txRxPacket() == COMM_SUCCESS
+    assert reader.getData(2, A["Moving"], 1) == 1
+    deadline = time.monotonic() + 3.0
+    while reader.getData(2, A["Moving"], 1) or reader.getData(1, A["Moving"], 1):
+        assert time.monotonic() < deadline
+        time.sleep(0.01)
+        assert reader.txRxPacket() == COMM_SUCCESS
+    assert abs(reader.getData(2, A["Present Position"], 4) - 2000) <= 2
+    assert abs(reader.getData(1, A["Present Position"], 4) - 2500) <= 2
+    assert emu.positions() == {2: 2000, 1: 2500}
+
+
+def test_bulk_read(sdk: tuple[WaitingPortHandler, PacketHandler]) -> None:
+    port, ph = sdk
+    bulk = GroupBulkRead(port, ph)
+    assert bulk.addParam(2, A["Present Position"], 4)
+    assert bulk.addParam(1, A["Present Temperature"], 1)
+    assert bulk.txRxPacket() == COMM_SUCCESS
+    assert abs(bulk.getData(2, A["Present Position"], 4) - 1000) <= 2
+    assert 20 <= bulk.getData(1, A["Present Temperature"], 1) <= 40
+
+
+def test_indirect_address_maps_an_item(sdk: tuple[WaitingPortHandler, PacketHandler]) -> None:
+    port, ph = sdk
+    base = A["Indirect Address 1"]
+    for i in range(4):
+        assert ph.write2ByteTxRx(port, 2, base + 2 * i, A["Present Position"] + i)[1] == 0
+    value, comm, _ = ph.read4ByteTxRx(port, 2, A["Indirect Data 1"])
+    assert comm == COMM_SUCCESS and abs(value - 1000) <= 2
+
+
+def test_reboot_keeps_eeprom_and_resets_ram(
+    emu: EmulatorProcess, sdk: tuple[WaitingPortHandler, PacketHandler]
+) -> None:
+    port, ph = sdk
+    assert ph.write4ByteTxRx(port, 2, A["Max Position Limit"], 3500) == (COMM_SUCCESS, 0)
+    assert ph.write4ByteTxRx(port, 2, A["Profile Velocity"], 77) == (COMM_SUCCESS, 0)
+    assert ph.reboot(port, 2) == (COMM_SUCCESS, 0)
+    assert ph.ping(port, 2)[1] != COMM_SUCCESS  # still booting
+    time.sleep(0.08)
+    assert ph.read4ByteTxRx(port, 2, A["Max Position Limit"])[:2] == (3500, COMM_SUCCESS)
+    assert ph.read4ByteTxRx(port, 2, A["Profile Velocity"])[:2] == (0, COMM_SUCCESS)
+
+
+def test_factory_reset(sdk: tuple[WaitingPortHandler, PacketHandler]) -> None:
+    port, ph = sdk
+    assert ph.write4ByteTxRx(port, 1, A["Min Position Limit"], 100) == (COMM_SUCCESS, 0)
+    assert ph.write1ByteTxRx(port, 1, A["Torque Enable"], 1) == (COMM_SUCCESS, 0)
+    assert ph.factoryReset(port, 1, 0x02)[1] == StatusError.ACCESS  # torque on
+    assert ph.write1ByteTxRx(port, 1, A["Torque Enable"], 0) == (COMM_SUCCESS, 0)
+    assert ph.factoryReset(port, 1, 0x02) == (COMM_SUCCESS, 0)
+    time.sleep(0.08)
+    assert ph.read4ByteTxRx(port, 1, A["Min Position Limit"])[:2] == (0, COMM_SUCCESS)
+    assert ph.ping(port, 1)[1] == COMM_SUCCESS  # ID and baud kept with option 0x02
+
+
+def test_status_return_level(sdk: tuple[WaitingPortHandler, PacketHandler]) -> None:
+    port, ph = sdk
+    assert ph.write1ByteTxRx(port, 2, A["Status Return Level"], 1) == (COMM_SUCCESS, 0)
+    assert ph.write1ByteTxRx(port, 2, A["Torque Enable"], 0)[0] == COMM_RX_TIMEOUT
+    assert ph.read1ByteTxRx(port, 2, A["Torque Enable"])[1] == COMM_SUCCESS
+
+
+def test_injected_faults_on_the_wire(
+    emu: EmulatorProcess, sdk: tuple[WaitingPortHandler, PacketHandler]
+) -> None:
+    port, ph = sdk
+    emu.inject(2, Fault.NO_REPLY, count=2)
+    assert ph.ping(port, 2)[1] == COMM_RX_TIMEOUT
+    assert ph.ping(port, 2)[1] == COMM_RX_TIMEOUT
+    assert ph.ping(port, 2)[1] == COMM_SUCCESS
+    emu.inject(2, Fault.CORRUPT_CRC)
+    assert ph.ping(port, 2)[1] != COMM_SUCCESS
+    emu.inject(2, Fault.DROP_BYTES, drop_bytes=4)
+    assert ph.ping(port, 2)[1] != COMM_SUCCESS
+    emu.inject(2, Fault.DELAY_REPLY, delay_s=0.01)
+    t0 = time.monotonic()
+    assert ph.ping(port, 2)[1] == COMM_SUCCESS
+    assert time.monotonic() - t0 >= 0.01
+    assert emu.pending_faults() == {2: [], 1: []}
+    assert emu.applied_faults()[2] == {
+        "no_reply": 2, "corrupt_crc": 1, "drop_bytes": 1, "delay_reply": 1,
+    }  # fmt: skip
+
+
+def test_hardware_fault_sets_alert_and_torque_off_until_reboot(
+    emu: EmulatorProcess, sdk: tuple[WaitingPortHandler, PacketHandler]
+) -> None:
+    port, ph = sdk
+    assert ph.write1ByteTxRx(port, 1, A["Torque Enable"], 1) == (COMM_SUCCESS, 0)
+    emu.inject(1, Fault.OVERHEATING, immediate=True)
+    status, comm, error = ph.read1ByteTxRx(port, 1, A["Hardware Error Status"])
+    assert comm == COMM_SUCCESS and error & ALERT_BIT and status == 0x04
+    assert ph.read1ByteTxRx(port, 1, A["Torque Enable"])[0] == 0
+    assert ph.read1ByteTxRx(port, 1, A["Present Temperature"])[0] > 72
+    ph.write1ByteTxRx(port, 1, A["Torque Enable"], 1)
+    assert ph.read1ByteTxRx(port, 1, A["Torque Enable"])[0] == 0  # refuses until reboot
+    assert ph.reboot(port, 1)[0] == COMM_SUCCESS
+    time.sleep(0.08)
+    status, comm, error = ph.read1ByteTxRx(port, 1, A["Hardware Error Status"])
+    assert (status, comm, error) == (0, COMM_SUCCESS, 0)
+
+
+def test_stall_never_reaches_the_goal(
+    emu: EmulatorProcess, sdk: tuple[WaitingPortHandler, PacketHandler]
+) -> None:
+    port, ph = sdk
+    emu.inject(2, Fault.STALL, fraction=0.5)
+    assert ph.write4ByteTxRx(port, 2, A["Profile Velocity"], 200) == (COMM_SUCCESS, 0)
+    assert ph.write1ByteTxRx(port, 2, A["Torque Enable"], 1) == (COMM_SUCCESS, 0)
+    assert ph.write4ByteTxRx(port, 2, A["Goal Position"], 2000) == (COMM_SUCCESS, 0)
+    time.sleep(0.1)  # 20 s simulated: far longer than the move
+    assert emu.positions()[2] == 1500
+
+
+def test_control_errors_are_reported(emu: EmulatorProcess) -> None:
+    with pytest.raises(EmulatorError, match="no emulated motor with ID 9"):
+        emu.read_item(9, "ID")
+    with pytest.raises(ValueError, match="count"):
+        emu.inject(2, Fault.NO_REPLY, count=0)
+    assert emu.read_item(2, "ID") == 2  # still serving

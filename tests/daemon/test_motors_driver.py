@@ -1,0 +1,256 @@
+"""DynamixelBus (real dynamixel-sdk) against the emulator process on a pty."""
+
+from __future__ import annotations
+
+import logging
+import random
+import threading
+import time
+from collections.abc import Iterator
+
+import pytest
+
+from daemon.errors import MotorError
+from daemon.motors.base import MotorBus
+from daemon.motors.config import MotorRigConfig, load_rig_config
+from daemon.motors.driver import DynamixelBus
+from daemon.motors.errors import (
+    BusClosedError,
+    GoalOutOfLimitsError,
+    MotorCommError,
+    MotorNotFoundError,
+    MoveAbortedError,
+    WrongModelError,
+)
+from daemon.sim.dxl_emulator import EmulatorProcess
+from daemon.sim.dxl_motor import VirtualMotorSpec
+
+TIME_SCALE = 100.0
+
+
+@pytest.fixture(scope="module")
+def config() -> MotorRigConfig:
+    return load_rig_config().replace(move_timeout_s=2.0)
+
+
+@pytest.fixture(scope="module")
+def emulator(config: MotorRigConfig) -> Iterator[EmulatorProcess]:
+    with EmulatorProcess(config, time_scale=TIME_SCALE) as emu:
+        yield emu
+
+
+@pytest.fixture
+def emu(emulator: EmulatorProcess) -> EmulatorProcess:
+    emulator.reset()
+    return emulator
+
+
+@pytest.fixture
+def bus(config: MotorRigConfig, emu: EmulatorProcess) -> Iterator[DynamixelBus]:
+    with DynamixelBus(config, port=emu.port) as b:
+        b.apply_settings()
+        yield b
+
+
+def test_implements_the_motor_bus_protocol(config: MotorRigConfig) -> None:
+    bus: MotorBus = DynamixelBus(config, port="/dev/null")
+    assert not DynamixelBus(config).connected
+    assert bus is not None
+
+
+def test_connect_pings_both_motors(config: MotorRigConfig, emu: EmulatorProcess) -> None:
+    bus = DynamixelBus(config, port=emu.port)
+    bus.connect()
+    try:
+        assert bus.connected
+        assert bus.firmware_versions == {2: 46, 1: 46}
+        assert emu.stats()["instructions"]["ping"] == 2
+    finally:
+        bus.close(park=False)
+    assert not bus.connected
+
+
+def test_missing_motor_is_named_with_id_and_port(config: MotorRigConfig) -> None:
+    with EmulatorProcess(motors=[VirtualMotorSpec(2)], time_scale=TIME_SCALE) as emu:
+        bus = DynamixelBus(config, port=emu.port)
+        with pytest.raises(MotorNotFoundError) as info:
+            bus.connect()
+        assert info.value.motor_id == 1
+        message = str(info.value)
+        assert "pitch motor (ID 1" in message and emu.port in message and "57600" in message
+        assert not bus.connected
+
+
+def test_wrong_model_is_named(config: MotorRigConfig) -> None:
+    motors = [VirtualMotorSpec(2, model="XM430-W350"), VirtualMotorSpec(1)]
+    with EmulatorProcess(motors=motors, time_scale=TIME_SCALE) as emu:
+        with pytest.raises(WrongModelError) as info:
+            DynamixelBus(config, port=emu.port).connect()
+        assert (info.value.expected_model_number, info.value.found_model_number) == (1060, 1020)
+        assert "XM430-W350" in str(info.value) and "XL430-W250" in str(info.value)
+
+
+def test_motor_at_another_baud_rate_is_not_found(config: MotorRigConfig) -> None:
+    motors = [VirtualMotorSpec(2, baud_rate=1_000_000), VirtualMotorSpec(1)]
+    with (
+        EmulatorProcess(motors=motors, time_scale=TIME_SCALE) as emu,
+        pytest.raises(MotorNotFoundError, match=r"yaw motor \(ID 2.*scan"),
+    ):
+        DynamixelBus(config, port=emu.port).connect()
+
+
+def test_port_that_does_not_exist(config: MotorRigConfig) -> None:
+    with pytest.raises(MotorCommError, match="cannot open serial port /dev/nonexistent-dxl"):
+        DynamixelBus(config, port="/dev/nonexistent-dxl").connect()
+
+
+def test_apply_then_verify(config: MotorRigConfig, emu: EmulatorProcess) -> None:
+    with DynamixelBus(config, port=emu.port) as bus:
+        before = bus.verify_settings()
+        # factory-fresh motors: pitch limits, profile and return delay differ
+        assert {(d.role, d.item) for d in before} >= {
+            ("pitch", "Min Position Limit"), ("pitch", "Max Position Limit"),
+            ("yaw", "Profile Velocity"), ("yaw", "Profile Acceleration"),
+        }  # fmt: skip
+        bus.apply_settings()
+        assert bus.verify_settings() == []
+        readings = bus.read_settings()
+        assert all(r.matches for r in readings)
+        assert len(readings) == len(config.yaw.settings) + len(config.pitch.settings)
+        assert emu.read_item(1, "Min Position Limit") == 1024
+        assert emu.read_item(2, "Torque Enable") == 1
+    assert emu.read_item(2, "Torque Enable") == 0
+
+
+def test_eeprom_is_only_written_when_it_differs(
+    config: MotorRigConfig, emu: EmulatorProcess
+) -> None:
+    with DynamixelBus(config, port=emu.port) as bus:
+        bus.apply_settings()
+        writes = emu.stats()["instructions"]["write"]
+        bus.apply_settings()
+        again = emu.stats()["instructions"]["write"] - writes
+        ram = sum(1 for m in config.motors for s in m.settings if s.area.value == "ram")
+        assert again == ram + 2 + 2  # RAM items + torque off and on per motor
+        bus.close(park=False)
+
+
+def test_diff_reports_a_changed_eeprom_item(bus: DynamixelBus, emu: EmulatorProcess) -> None:
+    bus.torque_off()
+    emu.write_item(1, "Max Position Limit", 3000)
+    diffs = bus.verify_settings()
+    assert [(d.role, d.item, d.configured, d.actual) for d in diffs] == [
+        ("pitch", "Max Position Limit", 3072, 3000)
+    ]
+    assert "configured 3072, motor has 3000" in str(diffs[0])
+
+
+def test_moves_across_the_range(bus: DynamixelBus, emu: EmulatorProcess) -> None:
+    rng = random.Random(7)
+    goals = [(0, 1024), (4095, 3072), (2048, 2048)] + [
+        (rng.randint(0, 4095), rng.randint(1024, 3072)) for _ in range(4)
+    ]
+    tol = bus.config.move_tolerance_ticks
+    for yaw, pitch in goals:
+        result = bus.move(yaw, pitch)
+        assert result.reached_tolerance
+        assert (result.goal_yaw_ticks, result.goal_pitch_ticks) == (yaw, pitch)
+        assert abs(result.yaw_ticks - yaw) <= tol and abs(result.pitch_ticks - pitch) <= tol
+        assert emu.positions() == {2: yaw, 1: pitch}
+        y, p = bus.read_positions()
+        assert abs(y - yaw) <= 2 and abs(p - pitch) <= 2
+
+
+def test_move_duration_follows_the_profile(bus: DynamixelBus) -> None:
+    bus.move(0, 2048)
+    result = bus.move(4095, 2048)
+    # trapezoid at Profile Velocity/Acceleration 25: 4095/390.8 + 390.8/6103.5 = 10.54 s
+    simulated = result.duration_s * TIME_SCALE
+    assert 10.54 - 0.5 <= simulated <= 10.54 + 0.5 + 0.05 * TIME_SCALE
+
+
+def test_goals_outside_the_limits_are_refused_before_sending(
+    bus: DynamixelBus, emu: EmulatorProcess
+) -> None:
+    sync_writes = emu.stats()["instructions"].get("sync_write", 0)
+    with pytest.raises(GoalOutOfLimitsError) as info:
+        bus.move(2048, 1000)
+    assert (info.value.axis, info.value.value, info.value.low, info.value.high) == (
+        "pitch", 1000, 1024, 3072,
+    )  # fmt: skip
+    assert "pitch goal 1000 ticks is outside the configured limits 1024..3072" in str(info.value)
+    with pytest.raises(GoalOutOfLimitsError, match="yaw goal 4096"):
+        bus.move(4096, 2048)
+    with pytest.raises(TypeError):
+        bus.move(1.5, 2048)  # type: ignore[arg-type]
+    assert emu.stats()["instructions"].get("sync_write", 0) == sync_writes
+
+
+def test_close_parks_then_switches_torque_off(
+    config: MotorRigConfig, emu: EmulatorProcess
+) -> None:
+    bus = DynamixelBus(config, port=emu.port)
+    bus.connect()
+    bus.apply_settings()
+    bus.move(100, 1100)
+    bus.close()
+    assert emu.positions() == {2: config.park.yaw_ticks, 1: config.park.pitch_ticks}
+    assert emu.read_item(2, "Torque Enable") == 0 and emu.read_item(1, "Torque Enable") == 0
+    bus.close()  # idempotent
+    with pytest.raises(BusClosedError):
+        bus.move(2048, 2048)
+
+
+def test_context_manager_parks_and_releases_on_error(
+    config: MotorRigConfig, emu: EmulatorProcess
+) -> None:
+    with pytest.raises(RuntimeError, match="boom"), DynamixelBus(config, port=emu.port) as bus:
+        bus.apply_settings()
+        bus.move(3000, 3000)
+        raise RuntimeError("boom")
+    assert emu.positions() == {2: 2048, 1: 2048}
+    assert emu.read_item(2, "Torque Enable") == 0
+
+
+def test_abort_stops_a_move_and_close_still_parks(
+    config: MotorRigConfig, emu: EmulatorProcess
+) -> None:
+    slow = config.replace(move_timeout_s=5.0)
+    emu.set_time_scale(5.0)
+    try:
+        bus = DynamixelBus(slow, port=emu.port)
+        bus.connect()
+        bus.apply_settings()
+        timer = threading.Timer(0.2, bus.abort)  # as a SIGTERM handler would
+        timer.start()
+        t0 = time.monotonic()
+        with pytest.raises(MoveAbortedError, match="aborted"):
+            bus.move(0, 2048)
+        assert time.monotonic() - t0 < 1.0
+        emu.set_time_scale(TIME_SCALE)
+        bus.close()
+        assert emu.positions() == {2: 2048, 1: 2048}
+        assert emu.read_item(2, "Torque Enable") == 0
+    finally:
+        emu.set_time_scale(TIME_SCALE)
+
+
+def test_close_survives_a_dead_bus(
+    config: MotorRigConfig, caplog: pytest.LogCaptureFixture
+) -> None:
+    emu = EmulatorProcess(config, time_scale=TIME_SCALE)
+    fast = config.replace(comm_retries=0)
+    bus = DynamixelBus(fast, port=emu.port)
+    bus.connect()
+    bus.apply_settings()
+    emu.close()  # the motors vanish (power cut)
+    with caplog.at_level(logging.ERROR):
+        bus.close()
+    assert not bus.connected
+    assert "park before torque off failed" in caplog.text
+    assert "torque off failed" in caplog.text
+
+
+def test_errors_share_one_root(config: MotorRigConfig) -> None:
+    with pytest.raises(MotorError):
+        DynamixelBus(config, port="/dev/nonexistent-dxl").connect()
