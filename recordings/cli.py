@@ -407,3 +407,30 @@ def plot_cmd(path: Path, output: Path) -> None:
     click.echo(f"{res.output}: {res.captures} pose(s) from {res.sessions} session(s), "
                f"{res.failed} failed; {res.buckets.empty_buckets} of "
                f"{res.buckets.counts.size} buckets empty")
+
+
+# --------------------------------------------------------------------------- synth
+@main.command("synth")
+@click.argument("root", type=click.Path(file_okay=False, path_type=Path))
+@click.option("--object", "object_name", default="demo", show_default=True)
+@click.option("--captures", type=click.IntRange(min=0), default=20, show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--size", type=(int, int), default=(64, 48), show_default=True,
+              help="Depth frame width and height.")
+@click.option("--points", type=click.IntRange(min=0), default=500, show_default=True)
+@click.option("--failed-every", type=click.IntRange(min=0), default=0, show_default=True,
+              help="Record every k-th capture as FAILED (0: none).")
+@click.option("--per-segment", type=click.IntRange(min=1), default=500, show_default=True)
+@_user_errors
+def synth_cmd(*, root: Path, object_name: str, captures: int, seed: int,
+              size: tuple[int, int], points: int, failed_every: int, per_segment: int) -> None:
+    """Write a synthetic session under ROOT (demos and tests; no hardware needed).
+
+    Prints the new session directory.
+    """
+    from recordings.synthetic import write_demo_session
+
+    d = write_demo_session(root, object_name, n_captures=captures, seed=seed, width=size[0],
+                           height=size[1], n_points=points, failed_every=failed_every,
+                           captures_per_segment=per_segment)
+    click.echo(str(d))

@@ -28,3 +28,7 @@ class InvalidCaptureError(WriterError):
 
 class NotASessionError(RecordingError):
     """The path holds no recording (no segment files)."""
+
+
+class InvalidNameError(RecordingError, ValueError):
+    """An object name or session id that cannot be used as a directory name."""

@@ -8,6 +8,8 @@ import secrets
 from dataclasses import dataclass
 from pathlib import Path
 
+from recordings.errors import InvalidNameError
+
 SEGMENT_PREFIX = "segment-"
 SEGMENT_SUFFIX = ".mcap"
 SEGMENT_DIGITS = 5
@@ -50,7 +52,9 @@ def session_dir(root: Path, object_name: str, session_id: str) -> Path:
     """Where a session lives: ``root/object_name/session_id``."""
     for label, value in (("object name", object_name), ("session id", session_id)):
         if not is_valid_name(value):
-            raise ValueError(f"{label} {value!r} is not usable as a directory name")
+            raise InvalidNameError(
+                f"{label} {value!r} is not usable as a directory name (use [A-Za-z0-9._-])"
+            )
     return root / object_name / session_id
 
 

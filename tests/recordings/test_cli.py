@@ -219,3 +219,15 @@ def test_pose_grid_agrees_with_trainer_action_grid() -> None:
     counts = grid.count(poses)
     assert counts.counts.sum() + counts.out_of_range == len(poses)
     assert grid.yaw_bucket(0) == grid.yaw_bucket(4096)
+
+
+def test_synth_writes_a_session(tmp_path: Path) -> None:
+    out = run("synth", str(tmp_path), "--object", "cup", "--captures", "3",
+              "--failed-every", "2", "--size", "32", "24")
+    d = Path(out.strip())
+    assert d.parent == tmp_path / "cup"
+    caps = list(open_session(d).captures(load_depth=True))
+    assert [c.ok for c in caps] == [True, False, True]
+    assert caps[0].depth is not None and caps[0].depth.shape == (24, 32)
+    out = run("synth", str(tmp_path), "--object", "bad/name", code=1)
+    assert "not usable as a directory name" in out
