@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -159,3 +160,63 @@ def simulate_views(
         views.append(ViewInput(key, scene.render(yaw, pitch, rng, E), yaw, pitch, scene.rig))
         errors.append(E)
     return views, errors
+
+
+def write_session(
+    session_dir: Path,
+    scene: SyntheticRig,
+    poses_ticks: Sequence[tuple[int, int]],
+    rng: np.random.Generator,
+    *,
+    object_name: str = "block",
+    max_error_deg: float = 0.0,
+    max_error_m: float = 0.0,
+    failed: Sequence[int] = (),
+    captures_per_segment: int = 500,
+) -> list[NDArray[np.float64]]:
+    """Record simulated views as a real session (``recordings.writer``, no depth frames);
+    capture i is at ``poses_ticks[i]`` (FAILED for i in ``failed``). Returns the injected
+    pose errors."""
+    import time
+
+    from recordings.metadata import FORMAT_VERSION
+    from recordings.segment import software_version
+    from recordings.types import Capture, CaptureStatus, SessionMeta
+    from recordings.writer import SessionWriter
+
+    meta = SessionMeta(
+        object_name=object_name,
+        seed=0,
+        planned_poses=len(poses_ticks),
+        software_version=software_version(),
+        format_version=FORMAT_VERSION,
+        rig=scene.rig,
+        session_id=session_dir.name,
+    )
+    errors = []
+    now = time.time_ns()
+    with SessionWriter(
+        session_dir, meta, captures_per_segment=captures_per_segment, fsync=False
+    ) as writer:
+        for i, (yaw, pitch) in enumerate(poses_ticks):
+            E = pose_error(rng.uniform(0, max_error_deg), rng.uniform(0, max_error_m), rng)
+            errors.append(E)
+            ok = i not in failed
+            pts = scene.render(yaw, pitch, rng, E) if ok else np.zeros((0, 3), np.float32)
+            writer.write_capture(
+                Capture(
+                    index=i,
+                    object_name=object_name,
+                    status=CaptureStatus.OK if ok else CaptureStatus.FAILED,
+                    goal_yaw_ticks=int(yaw),
+                    goal_pitch_ticks=int(pitch),
+                    yaw_ticks=int(yaw),
+                    pitch_ticks=int(pitch),
+                    reached_tolerance=ok,
+                    move_duration_s=1.0,
+                    stamp_ns=now + i * 10**9,
+                    points_m=pts,
+                    failure_reason="" if ok else "synthetic failure",
+                )
+            )
+    return errors
