@@ -197,6 +197,13 @@ class SegmentScan:
     def open(self) -> SegmentScan:
         """Read the magic, the header and the metadata/attachment preamble."""
         try:
+            return self._open()
+        except BaseException:
+            self.close()
+            raise
+
+    def _open(self) -> SegmentScan:
+        try:
             self._f = self.path.open("rb")
             self.size_bytes = self.path.stat().st_size
         except OSError as exc:

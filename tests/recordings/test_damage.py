@@ -182,3 +182,29 @@ def test_empty_and_missing_paths(tmp_path: Path) -> None:
     with pytest.raises(FormatError, match="no segment has readable session metadata"):
         open_session(tmp_path)
     assert issubclass(FormatError, RecordingError)
+
+
+def test_verify_detects_metadata_and_summary_corruption(
+    reference: tuple[Path, list[Capture], list[int]], tmp_path: Path
+) -> None:
+    from recordings.verify import verify
+
+    seg, _, ends = reference
+    raw = seg.read_bytes()
+    assert verify(seg).ok
+    # a metadata value (not covered by any chunk CRC): only the data-section CRC sees it
+    key = b"software_version"
+    pos = raw.index(key) + len(key) + 5
+    bad = bytearray(raw)
+    bad[pos] ^= 0x01
+    p1 = tmp_path / "meta.mcap"
+    p1.write_bytes(bytes(bad))
+    res = verify(p1)
+    assert not res.ok and any("data section CRC" in p for p in res.problems)
+    # a byte in the summary (after the last chunk's message indexes)
+    bad = bytearray(raw)
+    bad[len(raw) - 100] ^= 0x01
+    p2 = tmp_path / "summary.mcap"
+    p2.write_bytes(bytes(bad))
+    res = verify(p2)
+    assert not res.ok and any("CRC" in p or "corrupt" in p for p in res.problems), res.problems
