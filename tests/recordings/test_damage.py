@@ -189,7 +189,7 @@ def test_verify_detects_metadata_and_summary_corruption(
 ) -> None:
     from recordings.verify import verify
 
-    seg, _, ends = reference
+    seg, _, _ = reference
     raw = seg.read_bytes()
     assert verify(seg).ok
     # a metadata value (not covered by any chunk CRC): only the data-section CRC sees it
