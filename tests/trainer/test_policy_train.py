@@ -88,19 +88,19 @@ def test_resume_after_a_crash_equals_an_uninterrupted_run(
     tmp_path: Path, tables: dict[str, ObjectTable], monkeypatch: pytest.MonkeyPatch
 ) -> None:
     full = train(_cfg(tmp_path, "full.pt", checkpoint_every=2), tables)
-    real_cycle = train_mod._Loop.cycle
+    real_cycle = train_mod.TrainingLoop.cycle
 
-    def crashing(self: train_mod._Loop, number: int) -> CycleRecord:
+    def crashing(self: train_mod.TrainingLoop, number: int) -> CycleRecord:
         if number == 4:
             raise KeyboardInterrupt  # killed during cycle 4
         return real_cycle(self, number)
 
-    monkeypatch.setattr(train_mod._Loop, "cycle", crashing)
+    monkeypatch.setattr(train_mod.TrainingLoop, "cycle", crashing)
     cfg = _cfg(tmp_path, "part.pt", checkpoint_every=2)
     with pytest.raises(KeyboardInterrupt):
         train(cfg, tables)
     assert Checkpoint.load(cfg.out).cycles_done == 2  # the last periodic checkpoint
-    monkeypatch.setattr(train_mod._Loop, "cycle", real_cycle)
+    monkeypatch.setattr(train_mod.TrainingLoop, "cycle", real_cycle)
     resumed = train(dataclasses.replace(cfg, resume=True), tables)
     assert resumed.cycles_done == 4
     assert _strip(resumed.history) == _strip(full.history)

@@ -113,8 +113,9 @@ def prepare(cfg: TrainConfig, tables: Mapping[str, ObjectTable]) -> PreparedData
     return PreparedData(states, split.train, split.heldout_views, norm, obs)
 
 
-class _Loop:
-    """Tensors and state of one training run."""
+class TrainingLoop:
+    """Tensors, network, optimiser and RNG of one training run; :meth:`cycle` runs one
+    train/test cycle (used by :func:`train` and by bench/train_bench.py)."""
 
     def __init__(self, cfg: TrainConfig, data: PreparedData) -> None:
         self.cfg = cfg
@@ -147,57 +148,88 @@ class _Loop:
 
     # --------------------------------------------------------------- one cycle
     def cycle(self, number: int) -> CycleRecord:
+        """One cycle: ``train_batches`` optimiser steps, then the test batches."""
         cfg, g, net = self.cfg, self.gen, self.net
         t0 = time.perf_counter()
         T, B = cfg.train_batches, cfg.batch_size
-        n_actions = self.r.shape[1]
         idx = self.train_idx[torch.randint(self.train_idx.numel(), (T, B), generator=g)]
         drop = net.sample_dropout_masks((T, B), g)
-        xs, rs, ms = self.x[idx], self.r[idx], self.m[idx]
-        online = cfg.mode == "online"
-        if online:
-            explore_u = torch.rand((T, B), generator=g)
-            random_a = torch.multinomial(
-                ms.reshape(-1, n_actions).float(), 1, generator=g
-            ).view(T, B)
-        else:
-            ws = ms.float()
-            ws /= ws.sum(dim=(1, 2), keepdim=True).clamp_min(1.0)
-        losses = torch.empty(T)
-        rewards = torch.empty(T)
-        eps = 0.0
+        # per-batch views made once (cheaper than indexing in the loop)
+        drop_b: list[list[Tensor] | None] = (
+            [None] * T if drop is None else [list(d) for d in zip(*(m.unbind(0) for m in drop),
+                                                                  strict=True)]
+        )
+        rs, ms = self.r[idx], self.m[idx]
         net.train()
-        for b in range(T):
-            p = net(xs[b], None if drop is None else [d[b] for d in drop])
-            if online:
-                eps = cfg.epsilon.value(self.step, self.total_steps)
-                with torch.no_grad():
-                    greedy = masked_argmax(p, ms[b])
-                a = torch.where(explore_u[b] < eps, random_a[b], greedy)[:, None]
-                target = rs[b].gather(1, a)
-                loss = (p.gather(1, a) - target).square().mean()
-            else:
-                loss = ((p - rs[b]).square() * ws[b]).sum()
-                with torch.no_grad():
-                    a = masked_argmax(p, ms[b])[:, None]
-                    target = rs[b].gather(1, a)
-            self.opt.zero_grad(set_to_none=True)
-            loss.backward()
-            self.opt.step()
-            losses[b] = loss.detach()
-            rewards[b] = target.mean()
-            self.step += 1
+        if cfg.mode == "online":
+            loss_t, chosen, eps = self._train_online(self.x[idx], rs, ms, drop_b)
+        else:
+            loss_t, chosen = self._train_paper(self.x[idx], rs, ms, drop_b)
+            eps = 0.0
+        train_reward = float(rs.gather(2, chosen.unsqueeze(2)).mean()) * self.scale
         test_reward, test_oracle, test_random = self.test(cfg.test_batches * B)
         return CycleRecord(
             cycle=number,
-            train_loss=float(losses.mean()),
-            train_reward=float(rewards.mean()) * self.scale,
+            train_loss=float(loss_t.mean()),
+            train_reward=train_reward,
             test_reward=test_reward,
             test_oracle_reward=test_oracle,
             test_random_reward=test_random,
             epsilon=float(eps),
             seconds=time.perf_counter() - t0,
         )
+
+    def _step(self, loss: Tensor) -> None:
+        self.opt.zero_grad(set_to_none=True)
+        loss.backward()
+        self.opt.step()
+        self.step += 1
+
+    def _train_paper(
+        self, xs: Tensor, rs: Tensor, ms: Tensor, drop_b: list[list[Tensor] | None]
+    ) -> tuple[Tensor, Tensor]:
+        """Masked MSE on the rewards of every allowed action; returns the losses and
+        the greedy action of every training sample (from the training forward pass)."""
+        ws = ms.float()
+        ws /= ws.sum(dim=(1, 2), keepdim=True).clamp_min(1.0)  # mean over allowed entries
+        losses: list[Tensor] = []
+        outputs: list[Tensor] = []
+        for xb, rb, wb, db in zip(xs.unbind(0), rs.unbind(0), ws.unbind(0), drop_b,
+                                  strict=True):
+            p = self.net(xb, db)
+            loss = ((p - rb).square() * wb).sum()
+            self._step(loss)
+            losses.append(loss.detach())
+            outputs.append(p.detach())
+        chosen = masked_argmax(torch.stack(outputs), ms)
+        return torch.stack(losses), chosen
+
+    def _train_online(
+        self, xs: Tensor, rs: Tensor, ms: Tensor, drop_b: list[list[Tensor] | None]
+    ) -> tuple[Tensor, Tensor, float]:
+        """Epsilon-greedy bandit: only the chosen action's reward is used."""
+        cfg, g = self.cfg, self.gen
+        T, B, n_actions = rs.shape
+        explore_u = torch.rand((T, B), generator=g)
+        random_a = torch.multinomial(ms.reshape(-1, n_actions).float(), 1, generator=g)
+        random_a = random_a.view(T, B)
+        losses: list[Tensor] = []
+        chosen: list[Tensor] = []
+        eps = 0.0
+        for b, (xb, rb, mb, db) in enumerate(
+            zip(xs.unbind(0), rs.unbind(0), ms.unbind(0), drop_b, strict=True)
+        ):
+            eps = cfg.epsilon.value(self.step, self.total_steps)
+            p = self.net(xb, db)
+            with torch.no_grad():
+                greedy = masked_argmax(p, mb)
+            a = torch.where(explore_u[b] < eps, random_a[b], greedy)
+            a1 = a.unsqueeze(1)
+            loss = (p.gather(1, a1) - rb.gather(1, a1)).square().mean()
+            self._step(loss)
+            losses.append(loss.detach())
+            chosen.append(a)
+        return torch.stack(losses), torch.stack(chosen), eps
 
     def test(self, n: int) -> tuple[float, float, float]:
         """Greedy (epsilon = 0) rewards of ``n`` random test states, in reward units."""
@@ -217,7 +249,8 @@ class _Loop:
 
 
 def _checkpoint(
-    loop: _Loop, cfg: TrainConfig, data: PreparedData, history: list[CycleRecord], done: int
+    loop: TrainingLoop, cfg: TrainConfig, data: PreparedData, history: list[CycleRecord],
+    done: int,
 ) -> Checkpoint:
     s = data.states
     train_s = s.subset(data.train_idx)
@@ -244,7 +277,9 @@ def _checkpoint(
     )
 
 
-def _restore(loop: _Loop, cfg: TrainConfig, data: PreparedData) -> tuple[list[CycleRecord], int]:
+def _restore(
+    loop: TrainingLoop, cfg: TrainConfig, data: PreparedData
+) -> tuple[list[CycleRecord], int]:
     ck = Checkpoint.load(cfg.out)
     diffs = cfg.differences(ck.config)
     if diffs:
@@ -278,7 +313,7 @@ def train(cfg: TrainConfig, tables: Mapping[str, ObjectTable]) -> TrainResult:
     torch.set_num_threads(cfg.num_threads)
     try:
         data = prepare(cfg, tables)
-        loop = _Loop(cfg, data)
+        loop = TrainingLoop(cfg, data)
         history: list[CycleRecord] = []
         done = 0
         if cfg.resume:
