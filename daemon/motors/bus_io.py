@@ -189,12 +189,26 @@ class BusIO:
 
         self._attempts(f"WRITE {item.name} = {value}", motor_id, call)
 
-    def reboot(self, motor_id: int) -> None:
+    def reboot(self, motor_id: int) -> bool:
+        """Send REBOOT once (a booting motor cannot answer a repeat); True if it confirmed.
+
+        The caller checks the outcome by pinging and reading the motor afterwards.
+        """
+
         def call() -> tuple[None, int, int]:
             comm, error = self.ph.reboot(self.port, motor_id)
             return None, int(comm), int(error)
 
-        self._attempts("REBOOT", motor_id, call)
+        saved = self.retries
+        self.retries = 0
+        try:
+            self._attempts("REBOOT", motor_id, call)
+        except MotorCommError as exc:
+            log.warning("%s", exc)
+            return False
+        finally:
+            self.retries = saved
+        return True
 
     # ---- group instructions ----------------------------------------------------------
     def sync_write(self, item: Item, values: Mapping[int, int]) -> None:

@@ -411,23 +411,37 @@ class DynamixelBus:
             raise self._hardware_error(motor_id, status, faulted)
 
     def _reboot_and_wait(self, io: BusIO, motor_ids: Iterable[int]) -> None:
-        ids = list(motor_ids)
-        for motor_id in ids:
-            io.reboot(motor_id)
-            self._torque_on[motor_id] = False
-        for motor_id in ids:
-            deadline = time.monotonic() + self.config.reboot_wait_s
-            while True:
-                try:
-                    io.ping(motor_id, retries=0)
+        """REBOOT each motor and wait until it answers again with no hardware error latched.
+
+        A lost status packet of the REBOOT is not retried blindly (the motor may be booting);
+        the motor is pinged back and, if its error is still latched (the REBOOT never
+        arrived), rebooted again, within the retry budget.
+        """
+        for motor_id in motor_ids:
+            for attempt in range(1 + self.config.comm_retries):
+                io.reboot(motor_id)
+                self._torque_on[motor_id] = False
+                self._wait_for(io, motor_id)
+                io.alerts.discard(motor_id)
+                status = io.read(motor_id, self._hw_status_item)
+                io.alerts.discard(motor_id)
+                if status == 0 or attempt == self.config.comm_retries:
                     break
-                except MotorCommError:
-                    if time.monotonic() >= deadline:
-                        raise MotorCommError(
-                            f"{self._describe(motor_id)} did not come back within "
-                            f"{self.config.reboot_wait_s} s after a reboot"
-                        ) from None
-        io.alerts.difference_update(ids)
+                log.warning("%s still reports 0x%02x after a REBOOT; rebooting again",
+                            self._describe(motor_id), status)  # fmt: skip
+
+    def _wait_for(self, io: BusIO, motor_id: int) -> None:
+        deadline = time.monotonic() + self.config.reboot_wait_s
+        while True:
+            try:
+                io.ping(motor_id, retries=0)
+                return
+            except MotorCommError:
+                if time.monotonic() >= deadline:
+                    raise MotorCommError(
+                        f"{self._describe(motor_id)} did not answer within "
+                        f"{self.config.reboot_wait_s} s after a REBOOT"
+                    ) from None
 
     def reboot(self, role_or_id: str | int) -> None:
         """Reboot one motor, wait for it, re-apply its settings (torque stays off)."""

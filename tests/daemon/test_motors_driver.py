@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import logging
+import os
 import random
+import signal
 import threading
 import time
 from collections.abc import Iterator
@@ -23,6 +25,7 @@ from daemon.motors.errors import (
     WrongModelError,
 )
 from daemon.sim.dxl_emulator import EmulatorProcess
+from daemon.sim.dxl_faults import Fault
 from daemon.sim.dxl_motor import VirtualMotorSpec
 
 TIME_SCALE = 100.0
@@ -64,7 +67,8 @@ def test_connect_pings_both_motors(config: MotorRigConfig, emu: EmulatorProcess)
     try:
         assert bus.connected
         assert bus.firmware_versions == {2: 46, 1: 46}
-        assert emu.stats()["instructions"]["ping"] == 2
+        pings = emu.stats()["instructions"]["ping"]
+        assert 2 <= pings <= 2 + bus.counters.retries  # a retry only on a (rare) lost reply
     finally:
         bus.close(park=False)
     assert not bus.connected
@@ -127,11 +131,12 @@ def test_eeprom_is_only_written_when_it_differs(
 ) -> None:
     with DynamixelBus(config, port=emu.port) as bus:
         bus.apply_settings()
-        writes = emu.stats()["instructions"]["write"]
+        writes, retries = emu.stats()["instructions"]["write"], bus.counters.retries
         bus.apply_settings()
         again = emu.stats()["instructions"]["write"] - writes
         ram = sum(1 for m in config.motors for s in m.settings if s.area.value == "ram")
-        assert again == ram + 2 + 2  # RAM items + torque off and on per motor
+        expected = ram + 2 + 2  # RAM items + torque off and on per motor: no EEPROM write
+        assert expected <= again <= expected + bus.counters.retries - retries
         bus.close(park=False)
 
 
@@ -212,27 +217,76 @@ def test_context_manager_parks_and_releases_on_error(
     assert emu.read_item(2, "Torque Enable") == 0
 
 
-def test_abort_stops_a_move_and_close_still_parks(
-    config: MotorRigConfig, emu: EmulatorProcess
-) -> None:
-    slow = config.replace(move_timeout_s=5.0)
+@pytest.fixture
+def slow_emu(emu: EmulatorProcess) -> Iterator[EmulatorProcess]:
+    """Moves take about a second (time scale 5)."""
     emu.set_time_scale(5.0)
+    yield emu
+    emu.set_time_scale(TIME_SCALE)
+
+
+def send_sigterm_soon(delay_s: float) -> threading.Timer:
+    timer = threading.Timer(delay_s, os.kill, (os.getpid(), signal.SIGTERM))
+    timer.start()
+    return timer
+
+
+def test_sigterm_handler_aborts_the_move_and_close_parks(
+    config: MotorRigConfig, slow_emu: EmulatorProcess
+) -> None:
+    bus = DynamixelBus(config.replace(move_timeout_s=5.0), port=slow_emu.port)
+    bus.connect()
+    bus.apply_settings()
+    old = signal.signal(signal.SIGTERM, lambda signum, frame: bus.abort())
     try:
-        bus = DynamixelBus(slow, port=emu.port)
-        bus.connect()
-        bus.apply_settings()
-        timer = threading.Timer(0.2, bus.abort)  # as a SIGTERM handler would
-        timer.start()
+        send_sigterm_soon(0.2)
         t0 = time.monotonic()
         with pytest.raises(MoveAbortedError, match="aborted"):
             bus.move(0, 2048)
         assert time.monotonic() - t0 < 1.0
-        emu.set_time_scale(TIME_SCALE)
-        bus.close()
-        assert emu.positions() == {2: 2048, 1: 2048}
-        assert emu.read_item(2, "Torque Enable") == 0
     finally:
-        emu.set_time_scale(TIME_SCALE)
+        signal.signal(signal.SIGTERM, old)
+    assert 0 < slow_emu.positions()[2] < 2048  # stopped part-way
+    slow_emu.set_time_scale(TIME_SCALE)
+    bus.close()
+    assert slow_emu.positions() == {2: 2048, 1: 2048}
+    assert slow_emu.read_item(2, "Torque Enable") == 0
+
+
+def test_close_works_after_a_handler_raised_inside_a_transaction(
+    config: MotorRigConfig, slow_emu: EmulatorProcess
+) -> None:
+    bus = DynamixelBus(config.replace(move_timeout_s=5.0, move_poll_interval_s=0.0),
+                       port=slow_emu.port)  # fmt: skip
+    bus.connect()
+    bus.apply_settings()
+
+    def handler(signum: int, frame: object) -> None:
+        raise SystemExit(143)
+
+    old = signal.signal(signal.SIGTERM, handler)
+    try:
+        send_sigterm_soon(0.2)
+        with pytest.raises(SystemExit):
+            bus.move(0, 2048)  # polls back-to-back: the signal lands inside an SDK call
+    finally:
+        signal.signal(signal.SIGTERM, old)
+    slow_emu.set_time_scale(TIME_SCALE)
+    bus.close()
+    assert slow_emu.positions() == {2: 2048, 1: 2048}
+    assert slow_emu.read_item(2, "Torque Enable") == 0
+    assert slow_emu.read_item(1, "Torque Enable") == 0
+
+
+def test_reboot_whose_status_is_lost_still_recovers(
+    bus: DynamixelBus, emu: EmulatorProcess
+) -> None:
+    emu.write_item(2, "Profile Velocity", 5)  # RAM: back to the configured 25 after a reboot
+    emu.inject(2, Fault.NO_REPLY, count=1)  # the REBOOT's status packet
+    bus.reboot("yaw")
+    assert emu.stats()["instructions"]["reboot"] == 1
+    assert emu.read_item(2, "Profile Velocity") == 25
+    assert bus.move(500, 2048).reached_tolerance
 
 
 def test_close_survives_a_dead_bus(
