@@ -284,7 +284,8 @@ class DynamixelBus:
 
     # ---- settings --------------------------------------------------------------------
     def apply_settings(self, *, enable_torque: bool = True) -> None:
-        """Write the configured settings (EEPROM with torque off), verify, torque on."""
+        """Write the configured settings (EEPROM items only where they differ, with torque
+        off), read everything back and compare, then torque on (``enable_torque``)."""
         with self._lock:
             io = self._require_io()
             for motor in self.config.motors:
@@ -301,15 +302,18 @@ class DynamixelBus:
                     self._set_torque(io, motor.motor_id, on=True)
 
     def _apply_motor(self, io: BusIO, motor: MotorConfig) -> None:
-        self._set_torque(io, motor.motor_id, on=False)
+        """Write ``motor``'s settings: differing EEPROM items (torque off first, since the
+        motor refuses EEPROM writes with torque on), then every RAM item. Torque is left
+        as it was when no EEPROM item differs (the object does not drop on a reconnect)."""
         eeprom = [s for s in motor.settings if s.area is Area.EEPROM]
-        if eeprom:
-            current = self._read_items(io, motor, [s.item for s in eeprom])
-            for s in eeprom:
-                if current[s.item.name] != s.value:
-                    log.info("%s: EEPROM %s %d -> %d", motor.describe(), s.name,
-                             current[s.item.name], s.value)  # fmt: skip
-                    io.write(motor.motor_id, s.item, s.value)
+        current = self._read_items(io, motor, [s.item for s in eeprom])
+        stale = [s for s in eeprom if current[s.item.name] != s.value]
+        if stale:
+            self._set_torque(io, motor.motor_id, on=False)
+            for s in stale:
+                log.info("%s: EEPROM %s %d -> %d", motor.describe(), s.name,
+                         current[s.item.name], s.value)  # fmt: skip
+                io.write(motor.motor_id, s.item, s.value)
         for s in motor.settings:
             if s.area is Area.RAM:
                 io.write(motor.motor_id, s.item, s.value)

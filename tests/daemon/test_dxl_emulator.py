@@ -250,3 +250,27 @@ def test_control_errors_are_reported(emu: EmulatorProcess) -> None:
     with pytest.raises(ValueError, match="count"):
         emu.inject(2, Fault.NO_REPLY, count=0)
     assert emu.read_item(2, "ID") == 2  # still serving
+
+
+def test_time_based_profile_and_homing_offset(
+    emu: EmulatorProcess, sdk: tuple[WaitingPortHandler, PacketHandler]
+) -> None:
+    port, ph = sdk
+    drive_mode = T.item("Drive Mode").address
+    assert ph.write1ByteTxRx(port, 2, drive_mode, 4) == (COMM_SUCCESS, 0)  # time-based
+    assert ph.write4ByteTxRx(port, 2, A["Homing Offset"], 100) == (COMM_SUCCESS, 0)
+    present, comm, _ = ph.read4ByteTxRx(port, 2, A["Present Position"])
+    assert comm == COMM_SUCCESS and abs(present - 1100) <= 2  # physical 1000 + offset
+    assert ph.write4ByteTxRx(port, 2, A["Profile Velocity"], 4000) == (COMM_SUCCESS, 0)  # ms
+    assert ph.write4ByteTxRx(port, 2, T.item("Profile Acceleration").address, 1000)[1] == 0
+    assert ph.write1ByteTxRx(port, 2, A["Torque Enable"], 1) == (COMM_SUCCESS, 0)
+    t0 = time.monotonic()
+    assert ph.write4ByteTxRx(port, 2, A["Goal Position"], 3100) == (COMM_SUCCESS, 0)
+    while ph.read1ByteTxRx(port, 2, A["Moving"])[0]:
+        time.sleep(0.002)
+    simulated_s = (time.monotonic() - t0) * emu.time_scale
+    assert 4.0 <= simulated_s <= 4.0 + 0.05 * emu.time_scale  # 4000 ms total move time
+    assert emu.positions()[2] == 3100
+    moving_status, _, _ = ph.read1ByteTxRx(port, 2, A["Moving"] + 1)
+    assert moving_status & 0x01  # in position
+    assert moving_status >> 4 == 3  # trapezoidal profile

@@ -135,9 +135,23 @@ def test_eeprom_is_only_written_when_it_differs(
         bus.apply_settings()
         again = emu.stats()["instructions"]["write"] - writes
         ram = sum(1 for m in config.motors for s in m.settings if s.area.value == "ram")
-        expected = ram + 2 + 2  # RAM items + torque off and on per motor: no EEPROM write
+        expected = ram + 2  # RAM items + torque on per motor: no EEPROM write, no torque off
         assert expected <= again <= expected + bus.counters.retries - retries
         bus.close(park=False)
+
+
+def test_torque_stays_on_when_no_eeprom_item_differs(
+    bus: DynamixelBus, emu: EmulatorProcess
+) -> None:
+    bus.move(1000, 2000)
+    bus.apply_settings()  # e.g. after a reconnect: nothing to write to EEPROM
+    assert emu.read_item(2, "Torque Enable") == 1
+    assert emu.positions() == {2: 1000, 1: 2000}
+    bus.torque_off()
+    emu.write_item(1, "Homing Offset", 0)
+    emu.write_item(1, "Shutdown", 20)  # an EEPROM item that differs
+    bus.apply_settings()
+    assert emu.read_item(1, "Shutdown") == 52 and emu.read_item(1, "Torque Enable") == 1
 
 
 def test_diff_reports_a_changed_eeprom_item(bus: DynamixelBus, emu: EmulatorProcess) -> None:
