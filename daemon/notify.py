@@ -20,6 +20,8 @@ from collections.abc import Mapping
 
 log = logging.getLogger(__name__)
 
+SEND_TIMEOUT_S = 0.2
+
 
 class SdNotifier:
     """Sends sd_notify datagrams to ``$NOTIFY_SOCKET`` (no-op when it is unset).
@@ -66,6 +68,8 @@ class SdNotifier:
         try:
             if self._sock is None:
                 self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC)
+                # never stall the capture loop on a slow reader (full datagram queue)
+                self._sock.settimeout(SEND_TIMEOUT_S)
             self._sock.sendto(payload, self._address)
         except OSError as exc:
             if not self._warned:

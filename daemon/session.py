@@ -1,0 +1,642 @@
+"""The sampling loop: visit the schedule's poses with a :class:`~daemon.rig.Rig` and
+record every one of them, resumably.
+
+Session directory
+    ``<out>/<object>/<schedule>-seed<seed>`` (e.g. ``captures/bunny/uniform-seed0``): a
+    pure function of the command line, so re-running the same command (or a restart by
+    systemd) finds the session again.
+
+Resume
+    The session on disk is read with the tolerant reader (a segment whose writer died is
+    read up to its last complete capture). An index is *complete* once it is recorded,
+    whether OK or FAILED. The loop visits, in increasing order, every index of
+    ``0..planned-1`` that is not complete, at the pose ``schedule.pose(index)``. Because
+    the schedule is a pure function of (seed, index), the result is the set of poses an
+    uninterrupted run produces; nothing is lost (a capture torn by a crash is simply not
+    complete and is captured again) and nothing is duplicated (a complete index is never
+    visited again).
+
+Failed poses
+    A pose that fails after the rig's retry budget is written with status FAILED and its
+    reason, counts as complete, and is not retried on resume (it stays visible in the
+    recording instead of being silently replaced). ``max_consecutive_failures`` failed
+    poses in a row stop the run: the rig is parked and the result is FAILED (non-zero
+    exit), so a supervisor (systemd) can restart it.
+
+Stopping
+    :class:`StopRequest` is set by the signal handlers (:func:`install_signal_handlers`).
+    The first SIGTERM/SIGINT lets the view in flight finish and be written, then the
+    segment is closed, the rig parked and torqued off (state STOPPED, exit 0). A second
+    signal aborts at once (:class:`AbortNow`), except while a capture is being written:
+    then the write completes first, so the files stay readable; the rig is torqued off
+    without parking.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import signal
+import sys
+import time
+from collections.abc import Callable, Iterator, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import FrameType
+from typing import Any, Protocol
+
+from daemon import __version__
+from daemon.errors import DaemonError
+from daemon.notify import SdNotifier
+from daemon.rig import Rig, describe
+from daemon.schedule import GENERATOR_NAME, PoseSchedule, PoseSpace, ScheduleKind
+from daemon.status import DaemonState, StatusSnapshot, status_path, write_status
+from recordings.rig import RigGeometry
+from recordings.types import CameraIntrinsics, Capture, CaptureStatus, SessionMeta
+
+log = logging.getLogger(__name__)
+
+EXIT_OK = 0
+EXIT_FAILED = 1
+EXIT_ABORTED = 130
+
+
+class SessionMismatchError(DaemonError):
+    """The session on disk was made with other settings than the ones given now."""
+
+
+class AbortNow(BaseException):
+    """Raised by the signal handler on a second stop signal: abandon the view in flight."""
+
+
+class CaptureWriter(Protocol):
+    def write_capture(self, capture: Capture) -> None: ...
+    def close(self) -> None: ...
+
+
+WriterFactory = Callable[[Path, SessionMeta, "SessionConfig"], CaptureWriter]
+
+
+# ------------------------------------------------------------------ configuration
+@dataclass(frozen=True)
+class SessionConfig:
+    """One capture session (the options of ``nbv-capture run``)."""
+
+    object_name: str
+    out_dir: Path
+    poses: int = 5000
+    seed: int = 0
+    schedule: ScheduleKind = ScheduleKind.UNIFORM
+    captures_per_segment: int = 500
+    max_consecutive_failures: int = 10
+    fsync: bool = True
+    compression: str = "zstd"
+    status_interval_s: float = 1.0
+    progress: bool = False
+    sim: bool = False
+    attachments: Mapping[str, bytes] = field(default_factory=dict)
+    extra: Mapping[str, str] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if not self.object_name or "/" in self.object_name or self.object_name.startswith("."):
+            raise ValueError(f"object name {self.object_name!r} is not a valid directory name")
+        if self.poses < 1:
+            raise ValueError(f"--poses must be >= 1, got {self.poses}")
+        if self.seed < 0:
+            raise ValueError(f"--seed must be >= 0, got {self.seed}")
+        if self.captures_per_segment < 1:
+            raise ValueError(
+                f"--captures-per-segment must be >= 1, got {self.captures_per_segment}"
+            )
+        if self.max_consecutive_failures < 1:
+            raise ValueError(
+                f"max_consecutive_failures must be >= 1, got {self.max_consecutive_failures}"
+            )
+
+    @property
+    def session_id(self) -> str:
+        return session_id_for(self.seed, self.schedule)
+
+    @property
+    def session_dir(self) -> Path:
+        return session_dir_for(self.out_dir, self.object_name, self.seed, self.schedule)
+
+
+def session_id_for(seed: int, schedule: ScheduleKind) -> str:
+    return f"{schedule.value}-seed{seed}"
+
+
+def session_dir_for(out_dir: Path, object_name: str, seed: int, schedule: ScheduleKind) -> Path:
+    """``<out>/<object>/<schedule>-seed<seed>``: deterministic from the command line."""
+    return Path(out_dir) / object_name / session_id_for(seed, schedule)
+
+
+# ------------------------------------------------------------------ resume
+@dataclass(frozen=True)
+class ExistingSession:
+    """What is already on disk for a session."""
+
+    meta: SessionMeta | None
+    done: frozenset[int]
+    ok: int
+    failed: int
+    bucket_counts: tuple[int, ...]
+    report: str = ""
+
+    @property
+    def completed(self) -> int:
+        return len(self.done)
+
+
+def has_segments(session_dir: Path) -> bool:
+    return any(Path(session_dir).glob("segment-*.mcap"))
+
+
+def scan_session(session_dir: Path, space: PoseSpace) -> ExistingSession:
+    """Read the session with the tolerant reader: indices complete, counts, coverage."""
+    empty = tuple([0] * space.n_buckets)
+    if not has_segments(session_dir):
+        return ExistingSession(None, frozenset(), 0, 0, empty)
+    from recordings.reader import open_session
+
+    counts = [0] * space.n_buckets
+    done: set[int] = set()
+    ok = failed = 0
+    session = open_session(session_dir)
+    meta = session.meta
+    for cap in session.captures(load_depth=False):
+        if cap.index in done:  # the reader dedupes; guard anyway
+            continue
+        done.add(cap.index)
+        if cap.status is CaptureStatus.OK:
+            ok += 1
+            b = space.bucket_of(cap.yaw_ticks, cap.pitch_ticks)
+            if b is not None:
+                counts[b] += 1
+        else:
+            failed += 1
+    report = str(getattr(session, "report", "") or "")
+    with contextlib.suppress(Exception):
+        session.close()  # type: ignore[attr-defined]
+    return ExistingSession(meta, frozenset(done), ok, failed, tuple(counts), report)
+
+
+def check_compatible(existing: SessionMeta, wanted: SessionMeta, session_dir: Path) -> None:
+    """Refuse to resume a session recorded with other settings (names the difference)."""
+    pairs: list[tuple[str, Any, Any]] = [
+        ("object", existing.object_name, wanted.object_name),
+        ("seed", existing.seed, wanted.seed),
+        ("schedule", existing.schedule, wanted.schedule),
+        ("planned poses (--poses)", existing.planned_poses, wanted.planned_poses),
+        ("schedule generator", existing.extra.get("schedule_generator", GENERATOR_NAME),
+         wanted.extra.get("schedule_generator", GENERATOR_NAME)),
+    ]
+    for what, have, want in pairs:
+        if have != want:
+            raise SessionMismatchError(
+                f"session {session_dir} was recorded with {what} = {have!r}, not {want!r}; "
+                f"re-run with the original settings to resume it, or choose another "
+                f"--out/--seed for a new session"
+            )
+    if existing.rig != wanted.rig:
+        raise SessionMismatchError(
+            f"session {session_dir} was recorded with another rig geometry (limits or axis "
+            f"conventions differ from the current configuration): its poses would not be "
+            f"comparable; use another --out/--seed for a new session"
+        )
+
+
+# ------------------------------------------------------------------ stop requests
+class StopRequest:
+    """Stop/abort flags set by signal handlers and polled by the loop.
+
+    1st signal: :meth:`request_stop` (finish the view in flight). 2nd: :meth:`request_abort`
+    (run the abort hooks, e.g. :meth:`Rig.abort`, which makes the driver abandon the move;
+    no exception is raised into the interrupted code). 3rd: :meth:`request_hard_abort`
+    raises :class:`AbortNow` at once, unless a capture is being written or the daemon is
+    already closing its files.
+    """
+
+    def __init__(self) -> None:
+        self.stop_requested = False
+        self.abort_requested = False
+        self.reason = ""
+        self.signals = 0
+        self._critical = 0
+        self._shutting_down = False
+        self._abort_hooks: list[Callable[[], None]] = []
+
+    def on_abort(self, hook: Callable[[], None]) -> None:
+        self._abort_hooks.append(hook)
+
+    @property
+    def in_critical_section(self) -> bool:
+        return self._critical > 0
+
+    def request_stop(self, reason: str) -> None:
+        """Finish the view in flight, then stop."""
+        if not self.stop_requested:
+            self.stop_requested = True
+            self.reason = reason
+            log.warning("event=stop_requested reason=%r (finishing the capture in flight; "
+                        "send again to abort)", reason)
+
+    def request_abort(self, reason: str) -> None:
+        """Abandon the view in flight (the move is aborted by the driver), don't park."""
+        self.stop_requested = True
+        if not self.abort_requested:
+            self.abort_requested = True
+            self.reason = reason
+            log.warning("event=abort_requested reason=%r", reason)
+            for hook in self._abort_hooks:
+                hook()
+
+    def request_hard_abort(self, reason: str) -> None:
+        """Raise AbortNow into whatever runs (unless writing or closing files)."""
+        self.request_abort(reason)
+        self.reason = reason
+        if not self.in_critical_section and not self._shutting_down:
+            raise AbortNow(reason)
+
+    def handle_signal(self, name: str) -> None:
+        self.signals += 1
+        if self.signals == 1:
+            self.request_stop(name)
+        elif self.signals == 2:
+            self.request_abort(f"second {name}")
+        else:
+            self.request_hard_abort(f"repeated {name}")
+
+    def shutting_down(self) -> None:
+        """From now on (closing files, parking) signals no longer interrupt anything."""
+        self._shutting_down = True
+
+    @contextlib.contextmanager
+    def critical(self) -> Iterator[None]:
+        """A section an abort must not interrupt (writing a capture)."""
+        self._critical += 1
+        try:
+            yield
+        finally:
+            self._critical -= 1
+
+
+def install_signal_handlers(stop: StopRequest) -> Callable[[], None]:
+    """SIGTERM/SIGINT -> ``stop.handle_signal``. Returns a function restoring the previous
+    handlers."""
+
+    def handler(signum: int, frame: FrameType | None) -> None:
+        stop.handle_signal(signal.Signals(signum).name)
+
+    previous = {s: signal.signal(s, handler) for s in (signal.SIGTERM, signal.SIGINT)}
+
+    def restore() -> None:
+        for s, h in previous.items():
+            signal.signal(s, h)
+
+    return restore
+
+
+# ------------------------------------------------------------------ results
+@dataclass
+class LoopTiming:
+    """Where this run's wall time per pose went (seconds, summed)."""
+
+    n: int = 0
+    total_s: float = 0.0
+    move_s: float = 0.0
+    settle_s: float = 0.0
+    grab_s: float = 0.0
+    write_s: float = 0.0
+
+    @property
+    def overhead_s(self) -> float:
+        """Time not spent moving, settling or grabbing/rendering."""
+        return self.total_s - self.move_s - self.settle_s - self.grab_s
+
+    def per_pose(self, seconds: float) -> float:
+        return seconds / self.n if self.n else 0.0
+
+
+@dataclass(frozen=True)
+class SessionResult:
+    state: DaemonState
+    session_dir: Path
+    planned: int
+    completed: int
+    ok: int
+    failed: int
+    written: int  # captures written by this run
+    reason: str
+    timing: LoopTiming
+    aborted: bool = False  # a second signal cut the run short (files are still readable)
+
+    @property
+    def exit_code(self) -> int:
+        if self.aborted:
+            return EXIT_ABORTED
+        if self.state in (DaemonState.DONE, DaemonState.STOPPED):
+            return EXIT_OK
+        if self.state is DaemonState.FAILED:
+            return EXIT_FAILED
+        return EXIT_ABORTED
+
+
+def default_writer_factory(
+    session_dir: Path, meta: SessionMeta, cfg: SessionConfig
+) -> CaptureWriter:
+    from recordings.writer import SessionWriter
+
+    return SessionWriter(
+        session_dir,
+        meta,
+        captures_per_segment=cfg.captures_per_segment,
+        fsync=cfg.fsync,
+        compression=cfg.compression,
+        attachments=dict(cfg.attachments) or None,
+    )
+
+
+# ------------------------------------------------------------------ the loop
+@dataclass
+class _Progress:
+    done: set[int]
+    ok: int
+    failed: int
+    counts: list[int]
+    written: int = 0
+    consecutive: int = 0
+
+
+class CaptureSession:
+    """Runs one session: resume scan, connect, loop, park/close."""
+
+    def __init__(
+        self,
+        cfg: SessionConfig,
+        rig: Rig,
+        geometry: RigGeometry,
+        *,
+        notifier: SdNotifier | None = None,
+        stop: StopRequest | None = None,
+        run_dir: Path | None = None,
+        writer_factory: WriterFactory = default_writer_factory,
+    ) -> None:
+        self.cfg = cfg
+        self.rig = rig
+        self.geometry = geometry
+        self.space = PoseSpace.from_rig(geometry)
+        self.schedule = PoseSchedule(cfg.seed, cfg.schedule, self.space)
+        self.notifier = notifier or SdNotifier(environ={})
+        self.stop = stop or StopRequest()
+        self.status_file = status_path(run_dir, cfg.object_name) if run_dir is not None else None
+        self._writer_factory = writer_factory
+        self._writer: CaptureWriter | None = None
+        self._meta: SessionMeta | None = None
+        self._last_status = -float("inf")
+        self._last_progress_log = time.monotonic()
+        self.timing = LoopTiming()
+        now = time.time_ns()
+        self._snap = StatusSnapshot(
+            object_name=cfg.object_name,
+            session_dir=str(cfg.session_dir),
+            pid=os.getpid(),
+            state=DaemonState.STARTING,
+            planned=cfg.poses,
+            n_yaw=self.space.n_yaw,
+            n_pitch=self.space.n_pitch,
+            bucket_counts=tuple([0] * self.space.n_buckets),
+            schedule=cfg.schedule.value,
+            seed=cfg.seed,
+            sim=cfg.sim,
+            started_ns=now,
+            updated_ns=now,
+        )
+
+    # ------------------------------------------------------------ metadata
+    def build_meta(self, intrinsics: CameraIntrinsics | None, started_ns: int) -> SessionMeta:
+        from recordings.metadata import FORMAT_VERSION
+
+        extra = {"schedule_generator": GENERATOR_NAME, "sim": str(self.cfg.sim).lower(),
+                 "bucket_grid": f"{self.space.n_yaw}x{self.space.n_pitch}"}
+        extra.update(self.cfg.extra)
+        return SessionMeta(
+            object_name=self.cfg.object_name,
+            seed=self.cfg.seed,
+            planned_poses=self.cfg.poses,
+            software_version=f"topo-nbv-daemon {__version__}",
+            format_version=FORMAT_VERSION,
+            rig=self.geometry,
+            intrinsics=intrinsics,
+            schedule=self.cfg.schedule.value,
+            session_id=self.cfg.session_id,
+            started_ns=started_ns,
+            extra=extra,
+        )
+
+    def scan(self) -> ExistingSession:
+        """What is on disk; raises SessionMismatchError for incompatible settings."""
+        existing = scan_session(self.cfg.session_dir, self.space)
+        if existing.meta is not None:
+            check_compatible(existing.meta, self.build_meta(None, 0), self.cfg.session_dir)
+            if any(i >= self.cfg.poses for i in existing.done):
+                raise SessionMismatchError(
+                    f"session {self.cfg.session_dir} holds indices beyond --poses "
+                    f"{self.cfg.poses}"
+                )
+        return existing
+
+    # ------------------------------------------------------------ status
+    def _status(self, *, force: bool = False, **changes: Any) -> None:
+        self._snap = self._snap.with_(updated_ns=time.time_ns(), **changes)
+        now = time.monotonic()
+        if not force and now - self._last_status < self.cfg.status_interval_s:
+            return
+        self._last_status = now
+        self.notifier.status(self._snap.progress_line())
+        if self.status_file is not None:
+            try:
+                write_status(self.status_file, self._snap)
+            except OSError as exc:
+                log.warning("event=status_write_failed path=%s error=%r", self.status_file, exc)
+
+    @property
+    def snapshot(self) -> StatusSnapshot:
+        return self._snap
+
+    # ------------------------------------------------------------ run
+    def run(self) -> SessionResult:
+        """Scan, connect, capture until done/stopped/failed, then park and close."""
+        cfg = self.cfg
+        existing = self.scan()
+        pr = _Progress(set(existing.done), existing.ok, existing.failed,
+                       list(existing.bucket_counts))
+        started_ns = existing.meta.started_ns if existing.meta is not None else time.time_ns()
+        self._status(force=True, state=DaemonState.CONNECTING, completed=len(pr.done),
+                     ok=pr.ok, failed=pr.failed, bucket_counts=tuple(pr.counts),
+                     next_index=_first_missing(pr.done, cfg.poses))
+        if existing.meta is not None:
+            log.info("event=resume session=%s complete=%d/%d ok=%d failed=%d%s",
+                     cfg.session_dir, len(pr.done), cfg.poses, pr.ok, pr.failed,
+                     f" reader_report={existing.report!r}" if existing.report else "")
+        todo = [i for i in range(cfg.poses) if i not in pr.done]
+        bar = _progress_bar(cfg, len(pr.done))
+        try:
+            with _redirect_logging(cfg.progress):
+                if not todo:
+                    log.info("event=already_complete session=%s poses=%d", cfg.session_dir,
+                             cfg.poses)
+                    return self._finish(DaemonState.DONE, "session already complete", pr,
+                                        park=False)
+                if self.stop.stop_requested:
+                    return self._finish(DaemonState.STOPPED, f"stopped by {self.stop.reason}",
+                                        pr, park=False)
+                intrinsics = self.rig.connect()
+                self._meta = self.build_meta(intrinsics, started_ns)
+                self.notifier.ready(status=f"rig connected; {len(pr.done)}/{cfg.poses} poses")
+                self._status(force=True, state=DaemonState.RUNNING)
+                log.info("event=ready session=%s todo=%d first_index=%d", cfg.session_dir,
+                         len(todo), todo[0])
+                self.stop.on_abort(self.rig.abort)
+                state, reason = self._loop(todo, pr, bar)
+                aborted = self.stop.abort_requested
+                return self._finish(state, reason, pr, park=not aborted, aborted=aborted)
+        except AbortNow as exc:
+            log.warning("event=abort reason=%r (rig torqued off without parking)", str(exc))
+            return self._finish(DaemonState.STOPPED, f"aborted by {exc}", pr, park=False,
+                                aborted=True)
+        except BaseException as exc:
+            # device or disk trouble the loop cannot handle: leave closed files and a safe rig
+            reason = describe(exc)
+            log.error("event=fatal error=%r", reason)
+            self._finish(DaemonState.FAILED, reason, pr, park=True)
+            raise
+        finally:
+            if bar is not None:
+                bar.close()
+
+    def _loop(self, todo: list[int], pr: _Progress, bar: Any) -> tuple[DaemonState, str]:
+        cfg = self.cfg
+        run_t0 = time.perf_counter()
+        for index in todo:
+            if self.stop.stop_requested:
+                return DaemonState.STOPPED, f"stopped by {self.stop.reason}"
+            t0 = time.perf_counter()
+            result = self.rig.view(self.schedule.pose(index))
+            if result.aborted or (self.stop.abort_requested and not result.ok):
+                # not a fault of the pose: leave the index incomplete, resume redoes it
+                return DaemonState.STOPPED, f"aborted by {self.stop.reason}"
+            capture = result.to_capture(index, cfg.object_name)
+            t_w = time.perf_counter()
+            with self.stop.critical():
+                self._write(capture)
+            t1 = time.perf_counter()
+            pr.written += 1
+            pr.done.add(index)
+            tm = self.timing
+            tm.n += 1
+            tm.total_s += t1 - t0
+            tm.move_s += result.timing.move_s
+            tm.settle_s += result.timing.settle_s
+            tm.grab_s += result.timing.grab_s
+            tm.write_s += t1 - t_w
+            if capture.ok:
+                pr.ok += 1
+                pr.consecutive = 0
+                b = self.space.bucket_of(capture.yaw_ticks, capture.pitch_ticks)
+                if b is not None:
+                    pr.counts[b] += 1
+                log.debug("event=capture index=%d status=ok yaw=%d pitch=%d points=%d "
+                          "move_s=%.3f grab_s=%.3f write_s=%.4f", index, capture.yaw_ticks,
+                          capture.pitch_ticks, len(capture.points_m), result.timing.move_s,
+                          result.timing.grab_s, t1 - t_w)
+            else:
+                pr.failed += 1
+                pr.consecutive += 1
+                log.warning("event=capture index=%d status=failed consecutive=%d reason=%r",
+                            index, pr.consecutive, capture.failure_reason)
+                self._snap = self._snap.with_(last_error=capture.failure_reason,
+                                              last_error_ns=time.time_ns())
+            spp = (time.perf_counter() - run_t0) / pr.written
+            self.notifier.watchdog()
+            self._status(completed=len(pr.done), ok=pr.ok, failed=pr.failed,
+                         consecutive_failures=pr.consecutive,
+                         next_index=_first_missing(pr.done, cfg.poses), seconds_per_pose=spp,
+                         eta_s=(cfg.poses - len(pr.done)) * spp, bucket_counts=tuple(pr.counts))
+            if bar is not None:
+                bar.update(1)
+                if pr.failed:
+                    bar.set_postfix(failed=pr.failed, refresh=False)
+            self._log_progress(len(pr.done), spp)
+            if pr.consecutive >= cfg.max_consecutive_failures:
+                reason = (f"{pr.consecutive} consecutive poses failed (limit "
+                          f"{cfg.max_consecutive_failures}); last error: "
+                          f"{capture.failure_reason}")
+                log.error("event=giving_up reason=%r", reason)
+                return DaemonState.FAILED, reason
+        return DaemonState.DONE, ""
+
+    def _log_progress(self, completed: int, spp: float) -> None:
+        now = time.monotonic()
+        if now - self._last_progress_log >= 60.0 or completed == self.cfg.poses:
+            self._last_progress_log = now
+            log.info("event=progress complete=%d/%d s_per_pose=%.3f", completed,
+                     self.cfg.poses, spp)
+
+    def _write(self, capture: Capture) -> None:
+        if self._writer is None:
+            assert self._meta is not None
+            self._writer = self._writer_factory(self.cfg.session_dir, self._meta, self.cfg)
+        self._writer.write_capture(capture)
+
+    def _finish(self, state: DaemonState, reason: str, pr: _Progress, *, park: bool,
+                aborted: bool = False) -> SessionResult:
+        self.stop.shutting_down()
+        self.notifier.stopping(status=f"{state.value}: {reason}" if reason else state.value)
+        self._status(force=True, state=DaemonState.STOPPING)
+        if self._writer is not None:
+            writer, self._writer = self._writer, None
+            try:
+                writer.close()
+            except Exception as exc:  # report it, keep closing the rig
+                log.error("event=writer_close_failed error=%r", describe(exc))
+                state, reason = DaemonState.FAILED, f"closing the segment: {describe(exc)}"
+        self.rig.close(park=park)
+        completed = len(pr.done)
+        if state is DaemonState.DONE and completed < self.cfg.poses:
+            state = DaemonState.STOPPED
+        self._status(force=True, state=state, completed=completed, ok=pr.ok, failed=pr.failed,
+                     next_index=_first_missing(pr.done, self.cfg.poses), message=reason,
+                     eta_s=None, bucket_counts=tuple(pr.counts))
+        log.info("event=finished state=%s complete=%d/%d ok=%d failed=%d written=%d reason=%r",
+                 state.value, completed, self.cfg.poses, pr.ok, pr.failed, pr.written, reason)
+        return SessionResult(state, self.cfg.session_dir, self.cfg.poses, completed, pr.ok,
+                             pr.failed, pr.written, reason, self.timing, aborted=aborted)
+
+
+def _first_missing(done: set[int], planned: int) -> int:
+    for i in range(planned):
+        if i not in done:
+            return i
+    return planned
+
+
+def _progress_bar(cfg: SessionConfig, initial: int) -> Any:
+    if not cfg.progress:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=cfg.poses, initial=initial, unit="pose", desc=cfg.object_name,
+                dynamic_ncols=True, file=sys.stderr, smoothing=0.05)
+
+
+@contextlib.contextmanager
+def _redirect_logging(enabled: bool) -> Iterator[None]:
+    if not enabled:
+        yield
+        return
+    from tqdm.contrib.logging import logging_redirect_tqdm
+
+    with logging_redirect_tqdm():
+        yield
