@@ -14,7 +14,7 @@ import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from types import TracebackType
-from typing import Any
+from typing import Any, Self
 
 from daemon.camera.base import DepthFrame
 from daemon.camera.config import CameraConfig
@@ -158,7 +158,7 @@ class CameraDriver(ABC):
             self._close_quietly()
         self._state = "closed"
 
-    def __enter__(self) -> CameraDriver:
+    def __enter__(self) -> Self:
         self.connect()
         return self
 

@@ -51,8 +51,7 @@ def write_depth_png(path: Path, depth: NDArray[np.uint16], depth_scale_m: float,
     hi = far_m if far_m is not None else (float(np.percentile(z[valid], 99)) if valid.any()
                                           else 1.0)
     shown = np.ma.masked_where(~valid, z)
-    cmap = matplotlib.colormaps["turbo"].copy()
-    cmap.set_bad("black")
+    cmap = matplotlib.colormaps["turbo"].with_extremes(bad="black")
     h, w = depth.shape
     fig, ax = plt.subplots(figsize=(w / 160 + 1.4, h / 160 + 0.5), dpi=100)
     im = ax.imshow(shown, cmap=cmap, vmin=lo, vmax=max(hi, lo + 1e-3), interpolation="nearest")

@@ -32,15 +32,21 @@ _DISTORTION_TO_ROS = {
 }
 
 
+def _f32(value: float) -> float:
+    """librealsense keeps these as float32: the shortest decimal that round-trips
+    (0.001, not 0.0010000000474974513), so equal settings compare equal."""
+    return float(str(np.float32(value)))
+
+
 def intrinsics_from_rs(intr: Any, depth_scale_m: float) -> CameraIntrinsics:
     """``rs.intrinsics`` (+ depth units) -> the recording format's intrinsics."""
     model = str(intr.model).split(".")[-1]
     return CameraIntrinsics(
-        width=int(intr.width), height=int(intr.height), fx=float(intr.fx), fy=float(intr.fy),
-        ppx=float(intr.ppx), ppy=float(intr.ppy),
+        width=int(intr.width), height=int(intr.height), fx=_f32(intr.fx), fy=_f32(intr.fy),
+        ppx=_f32(intr.ppx), ppy=_f32(intr.ppy),
         distortion_model=_DISTORTION_TO_ROS.get(model, model),
-        coeffs=tuple(float(c) for c in intr.coeffs),
-        depth_scale_m=float(depth_scale_m),
+        coeffs=tuple(_f32(c) for c in intr.coeffs),
+        depth_scale_m=_f32(depth_scale_m),
     )
 
 

@@ -64,11 +64,16 @@ class SimCamera(CameraDriver):
     poll_interval_s = 0.001
 
     def __init__(self, config: CameraConfig, rig: RigGeometry, object_name: str,
-                 pose_provider: PoseProvider, seed: int = 0) -> None:
+                 pose_provider: PoseProvider, seed: int = 0, *,
+                 mesh: tuple[NDArray[np.float32], NDArray[np.int32]] | None = None) -> None:
+        """``mesh``: render these (vertices in metres in the object frame, faces)
+        instead of the catalogue object; ``object_name`` is then only a label."""
         from daemon.sim.objects import object_spec
 
         super().__init__(config, rig)
-        object_spec(object_name)  # UnknownObjectError now, not at connect
+        if mesh is None:
+            object_spec(object_name)  # UnknownObjectError now, not at connect
+        self._mesh = mesh
         self.object_name = object_name
         self.seed = int(seed)
         self._pose_provider = pose_provider
@@ -117,7 +122,8 @@ class SimCamera(CameraDriver):
 
         intr = sim_intrinsics(self.config)
         s = self.config.sim
-        self._scene = RigScene(self.rig, mesh_arrays(self.object_name), intr,
+        mesh = self._mesh if self._mesh is not None else mesh_arrays(self.object_name)
+        self._scene = RigScene(self.rig, mesh, intr,
                                rig_occluders=s.rig_occluders, background=s.background)
         self._noise = D415NoiseModel(s.noise, intr.fx)
         static = self._scene.static_render()

@@ -18,9 +18,10 @@ right (+x). Its errors, modelled here in this order (numbers from the camera con
 5. **Flying pixels**: 5 % of the foreground pixels next to a depth step of more than
    2 cm get a depth between foreground and background (uniform in 15..85 %).
 6. **Depth noise**: Gaussian disparity noise of ``subpixel`` (0.08 px RMS), so
-   ``sigma_z = z^2 * subpixel / (f * B)`` to first order (0.51 mm at 0.58 m, f = 920 px).
+   ``sigma_z = z^2 * subpixel / (f * B)`` to first order (0.53 mm at 0.58 m, f = 920 px).
 7. **Quantisation** to the depth unit (1 mm by default): ``z16 = round(z / unit)``;
-   with a unit ``q`` the measured spread is ``sqrt(sigma_z^2 + q^2 / 12)``.
+   with a unit ``q`` the measured spread is ``sqrt(sigma_z^2 + q^2 / 12)``. Depths
+   beyond what 16 bits of units hold (65535 units) get no depth.
 
 All randomness comes from the generator passed in (seeded by the caller).
 """
@@ -135,7 +136,7 @@ def _quantise(z: NDArray[np.float32], valid: NDArray[np.bool_],
               depth_unit_m: float) -> NDArray[np.uint16]:
     out = np.zeros(z.shape, dtype=np.uint16)
     q = np.rint(z[valid] / np.float32(depth_unit_m))
-    out[valid] = np.clip(q, 0, 65535).astype(np.uint16)
+    out[valid] = np.where(q <= 65535, q, 0).astype(np.uint16)
     return out
 
 

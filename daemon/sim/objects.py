@@ -297,7 +297,7 @@ def _cached_arrays(name: str, directory: str) -> tuple[NDArray[np.float32], NDAr
     if path.is_file():
         try:
             with np.load(path) as data:
-                return data["vertices"], data["faces"]
+                return _read_only(data["vertices"], data["faces"])
         except (OSError, KeyError, ValueError):
             log.warning("ignoring unreadable mesh cache %s", path)
     verts64, faces64 = build_mesh_arrays(name)
@@ -310,6 +310,13 @@ def _cached_arrays(name: str, directory: str) -> tuple[NDArray[np.float32], NDAr
         Path(tmp).replace(path)
     except OSError as exc:  # a read-only cache only costs speed
         log.warning("cannot cache mesh %s in %s: %s", name, path.parent, exc)
+    return _read_only(verts, faces)
+
+
+def _read_only(verts: NDArray[np.float32],
+               faces: NDArray[np.int32]) -> tuple[NDArray[np.float32], NDArray[np.int32]]:
+    verts = np.ascontiguousarray(verts, dtype=np.float32)
+    faces = np.ascontiguousarray(faces, dtype=np.int32)
     verts.setflags(write=False)
     faces.setflags(write=False)
     return verts, faces

@@ -1,0 +1,82 @@
+"""``nbv-capture objects`` and ``nbv-capture snapshot``."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from daemon.camera.export import read_ply_points
+from daemon.camera.realsense import list_serials
+from daemon.cli import main
+from daemon.sim.objects import catalogue
+from recordings.rig import RigGeometry
+
+
+def _run(*args: str) -> tuple[int, str]:
+    result = CliRunner().invoke(main, list(args))
+    assert result.exception is None or isinstance(result.exception, SystemExit), (
+        result.exception)  # user errors are messages, never tracebacks
+    return result.exit_code, result.output
+
+
+def test_objects_lists_the_catalogue_with_held_out_marked() -> None:
+    code, out = _run("objects")
+    assert code == 0
+    lines = out.strip().splitlines()
+    for spec in catalogue():
+        line = next(ln for ln in lines if ln.split()[0] == spec.name)
+        assert ("held-out" in line) == spec.held_out
+    code, out = _run("objects", "--json")
+    assert code == 0
+    data = json.loads(out)
+    assert [d["name"] for d in data] == [s.name for s in catalogue()]
+    assert any(d["held_out"] for d in data)
+
+
+def test_snapshot_sim_writes_cloud_and_preview(tmp_path: Path) -> None:
+    out = tmp_path / "cloud.ply"
+    code, text = _run("snapshot", "--sim", "--object", "gear", "--yaw", "2048", "--pitch",
+                      "2048", "-o", str(out))
+    assert code == 0, text
+    pts = read_ply_points(out)
+    assert 3000 < len(pts) < 40000
+    c = RigGeometry().object_centre_camera_m()
+    assert np.all(np.abs(pts - c) <= 0.1 + 1e-6)
+    png = out.with_suffix(".png")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    header = out.read_bytes()[:600].decode("ascii", "replace")
+    assert "comment object: gear" in header and "comment yaw_ticks: 2048" in header
+    assert f"{len(pts):,} points" in text
+
+
+@pytest.mark.parametrize(("args", "match"), [
+    (["--sim", "--object", "teapot"], "unknown object 'teapot'"),
+    (["--sim"], "needs --object"),
+    (["--yaw", "100"], "--yaw/--pitch need --sim"),
+    (["--sim", "--object", "gear", "--pitch", "100"], "100 is not in the range 1024<=x<=3072"),
+    (["--sim", "--object", "gear", "--serial", "1"], "for the real camera"),
+])
+def test_snapshot_user_errors_are_messages(tmp_path: Path, args: list[str],
+                                           match: str) -> None:
+    code, text = _run("snapshot", *args, "-o", str(tmp_path / "c.ply"))
+    assert code != 0
+    assert match in text
+    assert not (tmp_path / "c.ply").exists()
+
+
+def test_snapshot_output_must_be_ply(tmp_path: Path) -> None:
+    code, text = _run("snapshot", "--sim", "--object", "gear", "-o", str(tmp_path / "c.pcd"))
+    assert code == 2 and "must end in .ply" in text
+
+
+@pytest.mark.skipif(bool(list_serials()), reason="a RealSense is attached")
+def test_snapshot_without_sim_uses_the_real_camera_never_a_fallback(tmp_path: Path) -> None:
+    code, text = _run("snapshot", "-o", str(tmp_path / "c.ply"))
+    assert code == 1
+    assert "no Intel RealSense camera found" in text and "USB 3" in text
+    assert "Traceback" not in text
+    assert not (tmp_path / "c.ply").exists()
