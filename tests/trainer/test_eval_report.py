@@ -17,7 +17,7 @@ from trainer.policy.config import SplitConfig, TrainConfig
 from trainer.policy.dataset import build_states, encode_states, save_tables_npz
 from trainer.policy.evaluate import EvalConfig, evaluate
 from trainer.policy.geometry import angle_matrix_deg
-from trainer.policy.report import write_report
+from trainer.policy.report import render_markdown, write_report
 from trainer.policy.synthetic import synthetic_tables, synthetic_views
 from trainer.policy.train import greedy_values, train
 from trainer.tables import ObjectTable
@@ -137,3 +137,42 @@ def test_cli_train_eval_predict(tmp_path: Path, monkeypatch: pytest.MonkeyPatch)
     res = runner.invoke(main, ["train", "--db", str(tmp_path / "missing.npz"), "-o",
                                str(tmp_path / "x.pt"), "-q"])
     assert res.exit_code != 0 and "does not exist" in res.output
+
+
+def test_run_with_a_real_view_store(tmp_path: Path) -> None:
+    """Coverage gain and the new-surface baseline from views built by TUR."""
+    from trainer.policy.evaluate import run
+    from trainer.tur.synthetic import PinholeCamera, SyntheticRig, block_with_hole, write_session
+    from trainer.viewstore import ViewStore, ViewStoreConfig, build_views
+
+    patch = [GRID.index(y, p) for y in range(0, 20, 2) for p in range(3, 6)]  # 30 buckets
+    scene = SyntheticRig(block_with_hole(), camera=PinholeCamera(stride=4))
+    write_session(tmp_path / "rec" / "block" / "s1", scene,
+                  [GRID.centre_ticks(a) for a in patch], np.random.default_rng(4),
+                  max_error_deg=1.0, max_error_m=0.001, captures_per_segment=50)
+    build_views(ViewStoreConfig(recordings=(tmp_path / "rec",), store_dir=tmp_path / "vs"))
+    valid = ViewStore.open(tmp_path / "vs").views("block").valid
+    t = synthetic_tables(GRID, 2, seed=6)
+    tables = {
+        "block": ObjectTable("block", t["obj0"].radii_m, t["obj0"].betti, valid),
+        "other": ObjectTable("other", t["obj1"].radii_m, t["obj1"].betti, valid),
+    }
+    db = tmp_path / "t.npz"
+    save_tables_npz(db, tables)
+    model = tmp_path / "m.pt"
+    train(TrainConfig(db=db, out=model, cycles=2, train_batches=8, test_batches=1,
+                      batch_size=16, show_progress=False,
+                      split=SplitConfig(heldout_objects=("other",))), tables)
+    rep = run(EvalConfig(model=model, view_store=tmp_path / "vs", show_progress=False))
+    train_split = rep.split("train")
+    assert train_split.n_states == 24 and rep.split("heldout_views").n_states == 6
+    nb = train_split.method("new surface")
+    for m in train_split.methods:
+        assert m.coverage_gain is not None and 0.0 < m.coverage_gain < 1.0
+    assert nb.coverage_gain > train_split.method("random").coverage_gain  # type: ignore[operator]
+    # the held-out object has no views in the store: said so, baseline left out there
+    held = rep.split("heldout_objects")
+    assert "new surface" not in [m.method for m in held.methods]
+    assert any("no views of ['other']" in n for n in rep.notes)
+    md = render_markdown(rep, {})
+    assert "| new surface |" in md and "no views of ['other']" in md

@@ -172,12 +172,16 @@ def _jsonable(v: Any) -> Any:
 
 # --------------------------------------------------------------------------- running
 def load_clouds(path: Path, objects: tuple[str, ...], n_actions: int) -> dict[str, dict[int, Any]]:
-    """Registered object-frame views of ``objects`` from the TUR view store."""
-    from trainer.viewstore import ViewStore  # type: ignore[import-not-found, unused-ignore]
+    """Registered object-frame views of those ``objects`` that the TUR view store holds."""
+    from trainer.viewstore import ViewStore
 
     store = ViewStore.open(path)
+    have = set(store.objects)
     out: dict[str, dict[int, Any]] = {}
     for obj in objects:
+        if obj not in have:
+            log.warning("view store %s has no views of %r", path, obj)
+            continue
         views = store.views(obj)
         if views.grid.n_actions != n_actions:
             raise DataError(
@@ -248,6 +252,11 @@ def evaluate(
                 )
     if clouds is None:
         notes.append("no view store given: coverage gain is not evaluated")
+    else:
+        missing = [o for o in states.object_names if o not in clouds]
+        if missing:
+            notes.append(f"no views of {missing}: coverage gain and the new-surface baseline "
+                         "are not evaluated on them")
 
     rng = np.random.default_rng(cfg.seed)
     split_idx = _split_indices(states, ck)
