@@ -228,8 +228,7 @@ class DynamixelBus:
                 "%s reports hardware error 0x%02x at connect (%s); rebooting it",
                 self._describe(motor_id), status, describe_faults(decode_hardware_status(status)),
             )  # fmt: skip
-        self._reboot_and_wait(io, faulted)
-        still = self._read_alerts(io)
+        still = self._reboot_and_wait(io, faulted)
         if still:
             motor_id, status = next(iter(still.items()))
             raise self._hardware_error(motor_id, status, still, "that persists after a reboot")
@@ -414,13 +413,15 @@ class DynamixelBus:
             motor_id, status = next(iter(faulted.items()))
             raise self._hardware_error(motor_id, status, faulted)
 
-    def _reboot_and_wait(self, io: BusIO, motor_ids: Iterable[int]) -> None:
-        """REBOOT each motor and wait until it answers again with no hardware error latched.
+    def _reboot_and_wait(self, io: BusIO, motor_ids: Iterable[int]) -> dict[int, int]:
+        """REBOOT each motor and wait until it answers again; the motors whose hardware
+        error is still latched afterwards (ID -> Hardware Error Status).
 
         A lost status packet of the REBOOT is not retried blindly (the motor may be booting);
         the motor is pinged back and, if its error is still latched (the REBOOT never
         arrived), rebooted again, within the retry budget.
         """
+        still: dict[int, int] = {}
         for motor_id in motor_ids:
             for attempt in range(1 + self.config.comm_retries):
                 io.reboot(motor_id)
@@ -429,10 +430,14 @@ class DynamixelBus:
                 io.alerts.discard(motor_id)
                 status = io.read(motor_id, self._hw_status_item)
                 io.alerts.discard(motor_id)
-                if status == 0 or attempt == self.config.comm_retries:
+                if status == 0:
+                    break
+                if attempt == self.config.comm_retries:
+                    still[motor_id] = status
                     break
                 log.warning("%s still reports 0x%02x after a REBOOT; rebooting again",
                             self._describe(motor_id), status)  # fmt: skip
+        return still
 
     def _wait_for(self, io: BusIO, motor_id: int) -> None:
         deadline = time.monotonic() + self.config.reboot_wait_s
@@ -452,12 +457,18 @@ class DynamixelBus:
         with self._lock:
             io = self._require_io()
             motor = self.config.motor(role_or_id)
-            self._reboot_and_wait(io, [motor.motor_id])
+            still = self._reboot_and_wait(io, [motor.motor_id])
+            if still:
+                raise self._hardware_error(motor.motor_id, still[motor.motor_id], still,
+                                           "that persists after a reboot")  # fmt: skip
             self._apply_motor(io, motor)
 
     def _recover(self, io: BusIO, faulted: dict[int, int]) -> None:
         """Hardware-error policy, step 2: reboot, re-apply settings, torque on."""
-        self._reboot_and_wait(io, faulted)
+        still = self._reboot_and_wait(io, faulted)
+        if still:
+            motor_id, status = next(iter(still.items()))
+            raise self._hardware_error(motor_id, status, still, "that persists after a reboot")
         for motor_id in faulted:
             motor = self.config.motor(motor_id)
             self._apply_motor(io, motor)

@@ -186,7 +186,7 @@ class DxlEmulator:
             motor_id = kwargs.get("motor_id")
             for m in self.bus.motors:
                 if motor_id is None or m.motor_id == motor_id:
-                    m.faults.clear()
+                    m.clear_faults()
             return None
         if name == "pending_faults":
             return {
@@ -365,10 +365,12 @@ class EmulatorProcess:
         drop_bytes: int = 3,
         fraction: float = 0.5,
         immediate: bool = False,
+        persistent: bool = False,
     ) -> None:
         """Inject ``fault`` into motor ``motor_id`` (see :mod:`daemon.sim.dxl_faults`)."""
         spec = FaultSpec(fault, count=count, delay_s=delay_s, drop_bytes=drop_bytes,
-                         fraction=fraction, immediate=immediate)  # fmt: skip
+                         fraction=fraction, immediate=immediate,
+                         persistent=persistent)  # fmt: skip
         params = dataclasses.asdict(spec)
         del params["fault"]
         self._call("inject", motor_id=motor_id, fault=fault.value, params=params)

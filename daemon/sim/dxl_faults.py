@@ -4,8 +4,9 @@ Communication faults act on the motor's next ``count`` status packets. Hardware 
 stalls act on its next ``count`` moves (a Goal Position write with torque on): a hardware
 fault trips ``fraction`` of the way through the move (or at once with ``immediate``),
 latches the Hardware Error Status bit, sets the alert bit of every status packet and, when
-the bit is in the Shutdown item, switches torque off until a REBOOT; a stall stops the
-motor ``fraction`` of the way to its goal while the profile runs on.
+the bit is in the Shutdown item, switches torque off until a REBOOT (``persistent``: it
+trips again right after every REBOOT, like a broken encoder); a stall stops the motor
+``fraction`` of the way to its goal while the profile runs on.
 """
 
 from __future__ import annotations
@@ -57,6 +58,7 @@ class FaultSpec:
     drop_bytes: int = 3
     fraction: float = 0.5
     immediate: bool = False
+    persistent: bool = False
 
     def __post_init__(self) -> None:
         if self.count < 1:
@@ -65,6 +67,8 @@ class FaultSpec:
             raise ValueError(f"fraction must be in 0..1, got {self.fraction}")
         if self.delay_s < 0 or self.drop_bytes < 1:
             raise ValueError("delay_s must be >= 0 and drop_bytes >= 1")
+        if self.persistent and not (self.immediate and self.fault.hardware_bit is not None):
+            raise ValueError("persistent applies to immediate hardware faults only")
 
 
 class FaultBook:

@@ -76,6 +76,7 @@ class VirtualMotor:
         self._stall_x: float | None = None
         self._trip: tuple[float, HardwareFault] | None = None
         self._hw_status = 0
+        self._persistent_bits = 0  # hardware faults that survive a REBOOT
         self._supply_v = spec.supply_voltage_v or self.table.nominal_supply_v
         self._temp_c = spec.ambient_temp_c
         self._temp_t = clock()
@@ -177,7 +178,18 @@ class VirtualMotor:
         self._temp_t = t
         self._supply_v = self.spec.supply_voltage_v or self.table.nominal_supply_v
         self._power_on(keep_eeprom=True)
+        self._relatch_persistent(t)
         self.offline_until = real_now + boot_time_s
+
+    def _relatch_persistent(self, t: float) -> None:
+        for bit in HardwareFault:
+            if self._persistent_bits & bit:
+                self._latch(bit, t)
+
+    def clear_faults(self) -> None:
+        """Forget pending and persistent faults (a latched error stays until a REBOOT)."""
+        self.faults.clear()
+        self._persistent_bits = 0
 
     def factory_reset(self, option: int, real_now: float, boot_time_s: float) -> None:
         """FACTORY RESET: 0xFF all, 0x01 all but ID, 0x02 all but ID and Baud Rate."""
@@ -193,6 +205,7 @@ class VirtualMotor:
         else:
             self._set("ID", keep_id)
             self._set("Baud Rate", keep_baud if option == 0x02 else 1)
+        self._relatch_persistent(t)
         self.offline_until = real_now + boot_time_s
 
     # ---- motion ----------------------------------------------------------------------
@@ -259,6 +272,8 @@ class VirtualMotor:
             if bit is None:
                 raise ValueError(f"{spec.fault.value} cannot be immediate")
             self.faults.applied[spec.fault] = self.faults.applied.get(spec.fault, 0) + 1
+            if spec.persistent:
+                self._persistent_bits |= int(bit)
             self._latch(bit, self.clock())
             return
         self.faults.add(spec)

@@ -178,6 +178,19 @@ def test_hardware_error_already_latched_at_connect_is_rebooted(
         bus.close()
 
 
+def test_hardware_error_that_survives_reboots_fails_connect(
+    config: MotorRigConfig, emu: EmulatorProcess
+) -> None:
+    emu.inject(PITCH, Fault.MOTOR_ENCODER, immediate=True, persistent=True)
+    bus = DynamixelBus(config, port=emu.port)
+    with pytest.raises(MotorHardwareError) as info:
+        bus.connect()
+    assert info.value.faults == (HardwareFault.MOTOR_ENCODER,)
+    assert info.value.role == "pitch" and "persists after a reboot" in str(info.value)
+    assert emu.stats()["instructions"]["reboot"] == 1 + config.comm_retries
+    assert not bus.connected
+
+
 def test_stall_times_out_with_the_read_back_pose(
     bus: DynamixelBus, emu: EmulatorProcess
 ) -> None:
