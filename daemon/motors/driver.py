@@ -14,6 +14,7 @@ switches torque off.
 from __future__ import annotations
 
 import logging
+import numbers
 import threading
 import time
 from collections.abc import Iterable, Sequence
@@ -482,12 +483,14 @@ class DynamixelBus:
             self._set_torque(io, motor_id, on=True)
 
     # ---- moves -----------------------------------------------------------------------
-    def _check_goal(self, motor: MotorConfig, ticks: int) -> None:
-        if isinstance(ticks, bool) or not isinstance(ticks, int):
-            raise TypeError(f"{motor.role} goal must be an int number of ticks, got {ticks!r}")
+    def _check_goal(self, motor: MotorConfig, ticks: int) -> int:
+        if isinstance(ticks, bool) or not isinstance(ticks, numbers.Integral):
+            raise TypeError(f"{motor.role} goal must be an integer number of ticks, got {ticks!r}")
+        ticks = int(ticks)
         lo, hi = motor.min_position_ticks, motor.max_position_ticks
         if not lo <= ticks <= hi:
             raise GoalOutOfLimitsError(motor.role, ticks, lo, hi)
+        return ticks
 
     def move(self, yaw_ticks: int, pitch_ticks: int) -> MoveResult:
         """Move both axes (one SYNC WRITE), wait until both are within tolerance and not
@@ -500,8 +503,8 @@ class DynamixelBus:
         "return"``).
         """
         cfg = self.config
-        self._check_goal(cfg.yaw, yaw_ticks)
-        self._check_goal(cfg.pitch, pitch_ticks)
+        yaw_ticks = self._check_goal(cfg.yaw, yaw_ticks)
+        pitch_ticks = self._check_goal(cfg.pitch, pitch_ticks)
         with self._lock:
             io = self._require_io()
             try:

@@ -10,6 +10,7 @@ import threading
 import time
 from collections.abc import Iterator
 
+import numpy as np
 import pytest
 
 from daemon.errors import MotorError
@@ -203,6 +204,9 @@ def test_goals_outside_the_limits_are_refused_before_sending(
     with pytest.raises(TypeError):
         bus.move(1.5, 2048)  # type: ignore[arg-type]
     assert emu.stats()["instructions"].get("sync_write", 0) == sync_writes
+    result = bus.move(np.int64(1234), np.int32(2345))  # type: ignore[arg-type]
+    assert (result.goal_yaw_ticks, result.goal_pitch_ticks) == (1234, 2345)
+    assert type(result.goal_yaw_ticks) is int
 
 
 def test_close_parks_then_switches_torque_off(
