@@ -1,0 +1,37 @@
+"""The depth camera: a real Intel RealSense D415 and a simulated one, one interface.
+
+* :class:`daemon.camera.base.DepthCamera` / :class:`~daemon.camera.base.DepthFrame`: the
+  interface the capture daemon uses (connect / capture / close, context manager).
+* :class:`daemon.camera.realsense.RealSenseCamera` ``(config, rig, serial=None, *,
+  playback_file=None)``: the D415 over ``rs.pipeline`` (or a recorded file).
+* :class:`daemon.camera.sim.SimCamera` ``(config, rig, object_name, pose_provider,
+  seed=0)``: renders a catalogue object (:mod:`daemon.sim.objects`) on the simulated rig.
+* :func:`daemon.camera.config.load_camera_config` ``(path=None)``: the typed settings
+  (``firmware_config/camera/d415.toml``).
+
+Both cameras share :mod:`daemon.camera.driver` (lifecycle, retries, reconnects, errors)
+and :mod:`daemon.camera.processing` (filters, ``rs.pointcloud``, crop); errors are in
+:mod:`daemon.camera.errors`. ``pyrealsense2`` and ``open3d`` are imported lazily.
+"""
+
+from daemon.camera.base import DepthCamera, DepthFrame
+from daemon.camera.config import CameraConfig, load_camera_config
+from daemon.camera.errors import (
+    CameraNotFoundError,
+    CameraSetupError,
+    CameraStateError,
+    DeviceLostError,
+    FrameTimeoutError,
+)
+
+__all__ = [
+    "CameraConfig",
+    "CameraNotFoundError",
+    "CameraSetupError",
+    "CameraStateError",
+    "DepthCamera",
+    "DepthFrame",
+    "DeviceLostError",
+    "FrameTimeoutError",
+    "load_camera_config",
+]

@@ -355,3 +355,17 @@ def test_reported_noise_figures() -> None:
     assert 1000 * model.expected_std_m(0.58, 0.001) == pytest.approx(0.606, abs=0.002)
     assert model.min_depth_m == pytest.approx(0.4016, abs=1e-3)
     assert math.isclose(SimConfig().noise.baseline_m, 0.055)
+
+
+def test_both_cameras_implement_the_depth_camera_protocol() -> None:
+    from daemon.camera.base import DepthCamera
+    from daemon.camera.realsense import RealSenseCamera
+
+    # checked statically by mypy (structural typing) and at run time here
+    sim: DepthCamera = SimCamera(_config(), RIG, "gear", Pose())
+    real: DepthCamera = RealSenseCamera(_config(), RIG)
+    for cam in (sim, real):
+        for name in ("connect", "capture", "close", "__enter__", "__exit__"):
+            assert callable(getattr(cam, name))
+    with sim as entered:
+        assert entered is sim
