@@ -141,7 +141,7 @@ class EdgeSet:
         return int(self.starts[(level + 1) * self.n_points])
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _bucket_edges(  # noqa: PLR0917 (compiled kernel, positional arguments)
     x: NDArray[np.float64],
     y: NDArray[np.float64],

@@ -97,7 +97,7 @@ def _apply_row(
     return k, x, y, z
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _betti_kernel(  # noqa: PLR0917 (compiled kernel, positional arguments)
     n: int,
     lo: NDArray[np.int32],

@@ -9,7 +9,7 @@ from numba.typed import Dict, List
 from numpy.typing import NDArray
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _sym_diff(a: NDArray[np.int64], b: NDArray[np.int64]) -> NDArray[np.int64]:
     out = np.empty(a.shape[0] + b.shape[0], np.int64)
     i = 0
@@ -38,7 +38,7 @@ def _sym_diff(a: NDArray[np.int64], b: NDArray[np.int64]) -> NDArray[np.int64]:
     return out[:k]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def gf2_rank_rows3(rows: NDArray[np.int32], n_rows: int) -> int:
     """Rank over GF(2) of ``rows[:n_rows]``, each the set of its 3 distinct column ids.
 

@@ -17,7 +17,7 @@ def find(parent: NDArray[np.int32], x: int) -> int:
     return x
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def components_per_level(
     n: int, lo: NDArray[np.int32], hi: NDArray[np.int32], level_end: NDArray[np.int64]
 ) -> NDArray[np.int64]:
