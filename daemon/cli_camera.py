@@ -47,7 +47,8 @@ def _ticks(axis_name: str) -> click.ParamType:
               help="Use the simulated D415 and rig (otherwise the real camera; there is "
                    "never a silent fallback).")
 @click.option("--object", "object_name", metavar="NAME",
-              help="Catalogue object to render (--sim; see `nbv-capture objects`).")
+              help="Catalogue object to render (--sim; see `nbv-capture objects`); with the "
+                   "real camera only a label in the PLY header.")
 @click.option("--yaw", type=_ticks("yaw"), default=None, metavar="TICKS",
               help="Yaw encoder ticks, 0..4095 (--sim; default 2048).")
 @click.option("--pitch", type=_ticks("pitch"), default=None, metavar="TICKS",
@@ -120,6 +121,8 @@ def snapshot_cmd(  # noqa: PLR0917 - one parameter per click option
     if sim:
         comments.update(object=str(object_name), yaw_ticks=str(yaw_t), pitch_ticks=str(pitch_t),
                         seed=str(seed))
+    elif object_name:
+        comments["object"] = object_name  # a label only: the real camera sees what is there
     write_ply(output, frame.points_m, comments)
     write_depth_png(preview, frame.depth, frame.intrinsics.depth_scale_m, title=source)
     click.echo(f"wrote {output} ({len(frame.points_m):,} points, camera frame, cropped "

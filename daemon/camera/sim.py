@@ -34,6 +34,7 @@ from recordings.types import CameraIntrinsics
 log = logging.getLogger(__name__)
 
 PoseProvider = Callable[[], tuple[int, int]]
+POSE_MARGIN_TICKS = 64  # tolerated overshoot of a read-back position past a motor limit
 
 
 def sim_intrinsics(config: CameraConfig) -> CameraIntrinsics:
@@ -162,9 +163,11 @@ class SimCamera(CameraDriver):
         yaw, pitch = self._pose_provider()
         yaw, pitch = int(yaw), int(pitch)
         for axis, value in ((self.rig.yaw, yaw), (self.rig.pitch, pitch)):
-            if not axis.min_ticks <= value <= axis.max_ticks:
+            # read-back positions may overshoot a limit by a few ticks; far outside is a bug
+            lo, hi = axis.min_ticks - POSE_MARGIN_TICKS, axis.max_ticks + POSE_MARGIN_TICKS
+            if not lo <= value <= hi:
                 raise ConfigError(f"simulated {axis.name} = {value} ticks is outside "
-                                  f"{axis.min_ticks}..{axis.max_ticks}")
+                                  f"{axis.min_ticks}..{axis.max_ticks} (+-{POSE_MARGIN_TICKS})")
         rng = np.random.default_rng([self.seed, self._capture_index, 0])
         error = sample_pose_error(rng, self.config.sim.pose_error)
         self._render = self.scene.render(yaw, pitch, error)

@@ -13,12 +13,14 @@ neutral pose (yaw 2048, pitch 2048).
 
 Meshes are built deterministically and cached twice: in memory, and on disk under
 ``$TOPO_NBV_CACHE_DIR`` (default ``$XDG_CACHE_HOME/topo-nbv`` or ``~/.cache/topo-nbv``),
-keyed by :data:`CATALOGUE_VERSION`, so repeated loads take milliseconds.
+keyed by :data:`CATALOGUE_VERSION` and a hash of this file (an edited builder never
+reads a stale mesh), so repeated loads take milliseconds.
 """
 
 from __future__ import annotations
 
 import functools
+import hashlib
 import importlib.util
 import logging
 import math
@@ -240,7 +242,7 @@ _CATALOGUE: tuple[tuple[ObjectSpec, _Builder], ...] = (
     (ObjectSpec("bracket", "10 cm T-bracket: base plate with 4 holes, web with a bore and "
                 "two slots, four 3 mm ribs"), _bracket),
     (ObjectSpec("gear", "9 cm spur gear, 18 teeth, bore and five lightening holes"), _gear),
-    (ObjectSpec("mug", "8 cm mug with 4 mm wall and a ring handle"), _mug),
+    (ObjectSpec("mug", "mug, 8 cm across and 9 cm tall, 4 mm wall, ring handle"), _mug),
     (ObjectSpec("lattice", "8 cm cubic lattice of 27 struts, 6 mm square"), _lattice),
     (ObjectSpec("torus_knot", "10 cm trefoil (2,3) torus knot tube", held_out=True),
      _torus_knot),
@@ -291,9 +293,16 @@ def build_mesh_arrays(name: str) -> tuple[NDArray[np.float64], NDArray[np.int64]
     return verts - (lo + hi) / 2.0, faces
 
 
+@functools.lru_cache(maxsize=1)
+def cache_key() -> str:
+    """Catalogue version + a hash of the builders' source."""
+    digest = hashlib.sha1(Path(__file__).read_bytes(), usedforsecurity=False).hexdigest()
+    return f"meshes-v{CATALOGUE_VERSION}-{digest[:12]}"
+
+
 @functools.lru_cache(maxsize=32)
 def _cached_arrays(name: str, directory: str) -> tuple[NDArray[np.float32], NDArray[np.int32]]:
-    path = Path(directory) / f"meshes-v{CATALOGUE_VERSION}" / f"{name}.npz"
+    path = Path(directory) / cache_key() / f"{name}.npz"
     if path.is_file():
         try:
             with np.load(path) as data:

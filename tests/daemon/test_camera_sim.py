@@ -265,6 +265,9 @@ def test_pose_out_of_range_is_a_clear_error() -> None:
     with SimCamera(_config(), RIG, "gear", Pose(2048, 500)) as cam, \
             pytest.raises(ConfigError, match="pitch = 500"):
         cam.capture()
+    # a few ticks of overshoot past a limit (as read back from a motor) are fine
+    with SimCamera(_config(), RIG, "gear", Pose(4100, 3080)) as cam:
+        assert cam.capture().points_m.size
 
 
 def test_intrinsics_and_frame_layout() -> None:

@@ -119,7 +119,7 @@ def test_disk_cache_is_written_and_reused(cache: Path) -> None:
 
 
 def test_corrupt_cache_file_is_rebuilt(cache: Path) -> None:
-    path = cache / f"meshes-v{objects.CATALOGUE_VERSION}" / "gear.npz"
+    path = cache / objects.cache_key() / "gear.npz"
     path.parent.mkdir(parents=True)
     path.write_bytes(b"not an npz")
     objects._cached_arrays.cache_clear()
