@@ -259,12 +259,15 @@ def eval_cmd(model: Path, as_json: bool, quiet: bool, **kw: Any) -> None:
               help="Take the initial view from this recording file instead.")
 @click.option("--capture", "capture_index", type=int, default=None,
               help="Capture index in --recording.")
+@click.option("--frame", type=click.Choice(["camera", "object"]), default="camera",
+              show_default=True,
+              help="Frame of --cloud: as captured (camera) or already in the object frame.")
 @click.option("--top-k", type=int, default=5, show_default=True,
               help="How many ranked views to show.")
 @click.option("--json", "as_json", is_flag=True, help="Print the prediction as JSON.")
 def predict_cmd(*, model: Path, cloud: Path | None, yaw_ticks: float | None,
                 pitch_ticks: float | None, recording: Path | None, capture_index: int | None,
-                top_k: int, as_json: bool) -> None:
+                frame: str, top_k: int, as_json: bool) -> None:
     """Predict the next best view of an initial view.
 
     Examples: nbv-train predict --model model.pt --cloud view.ply --yaw 2048 --pitch 1800;
@@ -277,6 +280,7 @@ def predict_cmd(*, model: Path, cloud: Path | None, yaw_ticks: float | None,
                                "(with --capture)")
     with _user_errors():
         predictor = NbvPredictor.load(model)
+        rig = None
         if cloud is not None:
             if yaw_ticks is None or pitch_ticks is None:
                 raise click.UsageError("--cloud needs --yaw and --pitch (motor ticks)")
@@ -288,10 +292,12 @@ def predict_cmd(*, model: Path, cloud: Path | None, yaw_ticks: float | None,
             cap = read_capture(recording, capture_index)
             if cap.rig != predictor.grid.rig:
                 click.echo("warning: the recording's rig geometry differs from the model's; "
-                           "its ticks are read with the model's", err=True)
+                           "its cloud is moved with the recording's, buckets are the model's",
+                           err=True)
             points = cap.points_m.astype(np.float64)
-            yaw_ticks, pitch_ticks = cap.yaw_ticks, cap.pitch_ticks
-        pred = predictor.predict(points, yaw_ticks, pitch_ticks, top_k)
+            yaw_ticks, pitch_ticks, rig, frame = cap.yaw_ticks, cap.pitch_ticks, cap.rig, "camera"
+        pred = predictor.predict(points, yaw_ticks, pitch_ticks, top_k,
+                                 frame="object" if frame == "object" else "camera", rig=rig)
     if as_json:
         click.echo(pred.to_json())
         return

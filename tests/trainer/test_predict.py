@@ -101,6 +101,40 @@ def test_predict_computes_betti_of_the_cloud(
     assert d["best"]["action"] == pred.best.action and len(d["ranked"]) == 3
 
 
+def test_cloud_goes_to_the_object_frame_and_through_the_tables_voxel_filter(
+    trained: tuple[Path, dict[str, ObjectTable]], tmp_path: Path,
+) -> None:
+    from recordings.rig import transform_points
+    from trainer.tur.union import voxel_filter
+
+    model, tables = trained
+    seen: list[NDArray[np.float64]] = []
+
+    def spy(points_m: NDArray[np.float64], radii_m: tuple[float, ...]) -> FakeBetti:
+        seen.append(points_m)
+        return FakeBetti((1, 1, 1), (0, 0, 0))
+
+    pts = np.random.default_rng(2).normal(size=(500, 3)) * 0.01 + [0.011, 0.0, 0.58]
+    p = NbvPredictor.load(model, betti_fn=spy)  # an .npz table: no voxel filter
+    assert p.checkpoint.view_voxel_m is None
+    p.predict(pts, 700, 1500)
+    T = GRID.rig.object_from_camera(700, 1500)
+    np.testing.assert_allclose(seen[-1], transform_points(T, pts))
+    p.predict(pts, 700, 1500, frame="object")
+    np.testing.assert_array_equal(seen[-1], pts)
+    # a model trained on voxel-filtered views filters the initial view the same way
+    cfg = Checkpoint.load(model).config
+    vox_model = tmp_path / "vox.pt"
+    train(TrainConfig(db=cfg.db, out=vox_model, cycles=1, train_batches=2, test_batches=1,
+                      show_progress=False), tables, view_voxel_m=0.004)
+    pv = NbvPredictor.load(vox_model, betti_fn=spy)
+    assert pv.checkpoint.view_voxel_m == 0.004
+    pred = pv.predict(pts, 700, 1500)
+    expected = voxel_filter(transform_points(T, pts), 0.004)
+    np.testing.assert_allclose(seen[-1], expected, atol=1e-7)
+    assert pred.n_points == expected.shape[0] < pts.shape[0]
+
+
 def test_predict_errors(trained: tuple[Path, dict[str, ObjectTable]], tmp_path: Path) -> None:
     model, _ = trained
     p = NbvPredictor.load(model, betti_fn=fixed_betti([1, 1, 1], [0, 0, 0]))
@@ -129,7 +163,7 @@ def test_predict_with_the_topology_engine(
     rng = np.random.default_rng(1)
     pts = rng.uniform(-0.02, 0.02, size=(400, 3))
     pred = p.predict(pts, 2048, 2048, top_k=2)
-    ref = topology.compute_betti(pts, p.radii_m)
+    ref = topology.compute_betti(p.prepare_cloud(pts, 2048, 2048), p.radii_m)
     assert pred.beta0 == tuple(ref.beta0) and pred.beta1 == tuple(ref.beta1)
     assert len(pred.ranked) == 2
 

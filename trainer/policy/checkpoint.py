@@ -48,6 +48,7 @@ class Checkpoint:
     train_states: list[tuple[str, int]]
     heldout_view_states: list[tuple[str, int]]
     train_action_mean_reward: list[float]  # per action over the training states; NaN: never
+    view_voxel_m: float | None = None  # voxel filter of the table's views (None: none)
     cycles_done: int = 0
     steps_done: int = 0
     history: list[CycleRecord] = field(default_factory=list)
@@ -76,6 +77,7 @@ class Checkpoint:
             "train_states": [[o, a] for o, a in self.train_states],
             "heldout_view_states": [[o, a] for o, a in self.heldout_view_states],
             "train_action_mean_reward": list(self.train_action_mean_reward),
+            "view_voxel_m": self.view_voxel_m,
             "cycles_done": self.cycles_done,
             "steps_done": self.steps_done,
             "history": [asdict(h) for h in self.history],
@@ -110,6 +112,7 @@ class Checkpoint:
                 train_states=[(str(o), int(a)) for o, a in d["train_states"]],
                 heldout_view_states=[(str(o), int(a)) for o, a in d["heldout_view_states"]],
                 train_action_mean_reward=[float(v) for v in d["train_action_mean_reward"]],
+                view_voxel_m=None if d["view_voxel_m"] is None else float(d["view_voxel_m"]),
                 cycles_done=int(d["cycles_done"]),
                 steps_done=int(d["steps_done"]),
                 history=[CycleRecord(**h) for h in d["history"]],

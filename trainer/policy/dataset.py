@@ -37,6 +37,21 @@ def load_tables(path: Path) -> dict[str, ObjectTable]:
     return tables
 
 
+def table_voxel_size_m(path: Path) -> float | None:
+    """Voxel size of the per-view filter the hash table's views went through (None: no
+    filter, or a synthetic ``.npz`` table). Prediction applies the same filter."""
+    if path.suffix == NPZ_SUFFIX:
+        return None
+    from trainer.hashtable import HashDB  # type: ignore[import-not-found, unused-ignore]
+
+    with HashDB.open(path, readonly=True) as db:
+        settings = db.settings()
+    if settings is None:
+        return None
+    voxel: float | None = settings.voxel_size_m
+    return voxel
+
+
 def save_tables_npz(path: Path, tables: Mapping[str, ObjectTable]) -> None:
     """Write tables to one ``.npz`` (names, radii, betti and valid arrays per object)."""
     arrays: dict[str, NDArray[np.generic]] = {"names": np.array(sorted(tables), dtype=np.str_)}

@@ -5,9 +5,12 @@
 >>> nbv.best.yaw_ticks, nbv.best.pitch_ticks
 
 The initial view's Betti numbers are computed on the fly with the topology engine
-(``trainer.topology.compute_betti``) at the radii the model was trained with. Betti
-numbers are invariant under rigid motions, so the cloud may be in the camera or the
-object frame.
+(``trainer.topology.compute_betti``) at the radii the model was trained with, from the
+cloud prepared as the hash table's views were: moved into the object frame with the
+kinematic transform of its pose (Betti numbers are rigid-invariant, but the view
+filter's voxel grid is anchored in the object frame) and voxel-filtered like them
+(``trainer.tur.union.voxel_filter`` at the table's voxel size, saved in the checkpoint).
+The table's views were also refined by ICP, which a single new view cannot be.
 """
 
 from __future__ import annotations
@@ -17,13 +20,13 @@ import math
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, Literal, Protocol
 
 import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from recordings.rig import RigGeometry
+from recordings.rig import RigGeometry, transform_points
 from trainer.errors import ConfigError, DataError
 from trainer.policy.checkpoint import Checkpoint
 from trainer.policy.dataset import encode
@@ -41,6 +44,7 @@ class BettiLike(Protocol):
 
 
 BettiFn = Callable[[NDArray[np.float64], tuple[float, ...]], BettiLike]
+Frame = Literal["camera", "object"]
 
 
 def _default_betti_fn(points_m: NDArray[np.float64], radii_m: tuple[float, ...]) -> BettiLike:
@@ -110,6 +114,34 @@ class NbvPredictor:
         return self.checkpoint.radii_m
 
     # ------------------------------------------------------------------ API
+    def prepare_cloud(
+        self,
+        points_m: NDArray[np.floating[Any]],
+        yaw_ticks: float,
+        pitch_ticks: float,
+        *,
+        frame: Frame = "camera",
+        rig: RigGeometry | None = None,
+    ) -> NDArray[np.float64]:
+        """The initial view as the table's views were prepared: object frame (kinematic
+        transform of ``rig``, default the model's, at this pose) and voxel filter."""
+        pts = np.asarray(points_m, dtype=np.float64)
+        if pts.ndim != 2 or pts.shape[1] != 3:
+            raise DataError(f"points_m must be (N, 3), got shape {pts.shape}")
+        if not np.isfinite(pts).all():
+            raise DataError("points_m has non-finite coordinates")
+        if frame == "camera":
+            T = (rig or self.grid.rig).object_from_camera(yaw_ticks, pitch_ticks)
+            pts = transform_points(T, pts)
+        elif frame != "object":
+            raise ConfigError(f"frame must be 'camera' or 'object', got {frame!r}")
+        voxel = self.checkpoint.view_voxel_m
+        if voxel is not None and pts.shape[0] > 0:
+            from trainer.tur.union import voxel_filter
+
+            pts = voxel_filter(pts, voxel).astype(np.float64)
+        return pts
+
     def predict(
         self,
         points_m: NDArray[np.floating[Any]],
@@ -117,14 +149,13 @@ class NbvPredictor:
         pitch_ticks: float,
         top_k: int = 5,
         *,
+        frame: Frame = "camera",
+        rig: RigGeometry | None = None,
         allowed: NDArray[np.bool_] | None = None,
     ) -> NbvPrediction:
-        """NBV of the initial view ``points_m`` (N, 3, metres) seen at this pose."""
-        pts = np.asarray(points_m, dtype=np.float64)
-        if pts.ndim != 2 or pts.shape[1] != 3:
-            raise DataError(f"points_m must be (N, 3), got shape {pts.shape}")
-        if not np.isfinite(pts).all():
-            raise DataError("points_m has non-finite coordinates")
+        """NBV of the initial view ``points_m`` (N, 3, metres, in ``frame``) seen at this
+        pose; ``allowed`` (A,) restricts the candidate actions."""
+        pts = self.prepare_cloud(points_m, yaw_ticks, pitch_ticks, frame=frame, rig=rig)
         b = self._betti_fn(pts, self.radii_m)
         return self.predict_from_betti(
             b.beta0, b.beta1, yaw_ticks, pitch_ticks, top_k, allowed=allowed,

@@ -44,6 +44,7 @@ from trainer.policy.dataset import (
     fit_normalisation,
     load_tables,
     split_views,
+    table_voxel_size_m,
 )
 from trainer.policy.network import PolicyNetwork, masked_argmax
 from trainer.tables import ObjectTable
@@ -71,7 +72,7 @@ class TrainResult:
 
 def run(cfg: TrainConfig) -> TrainResult:
     """Load the tables at ``cfg.db`` and train (or resume) the policy."""
-    return train(cfg, load_tables(cfg.db))
+    return train(cfg, load_tables(cfg.db), view_voxel_m=table_voxel_size_m(cfg.db))
 
 
 def training_objects(cfg: TrainConfig, tables: Mapping[str, ObjectTable]) -> tuple[str, ...]:
@@ -250,7 +251,7 @@ class TrainingLoop:
 
 def _checkpoint(
     loop: TrainingLoop, cfg: TrainConfig, data: PreparedData, history: list[CycleRecord],
-    done: int,
+    done: int, *, view_voxel_m: float | None,
 ) -> Checkpoint:
     s = data.states
     train_s = s.subset(data.train_idx)
@@ -269,6 +270,7 @@ def _checkpoint(
         train_states=train_s.keys(),
         heldout_view_states=s.subset(data.heldout_idx).keys(),
         train_action_mean_reward=[float(v) for v in mean_r],
+        view_voxel_m=view_voxel_m,
         cycles_done=done,
         steps_done=loop.step,
         history=list(history),
@@ -302,8 +304,14 @@ def _restore(
     return list(ck.history), ck.cycles_done
 
 
-def train(cfg: TrainConfig, tables: Mapping[str, ObjectTable]) -> TrainResult:
-    """Train the policy on ``tables`` as ``cfg`` says; the checkpoint goes to ``cfg.out``."""
+def train(
+    cfg: TrainConfig, tables: Mapping[str, ObjectTable], view_voxel_m: float | None = None
+) -> TrainResult:
+    """Train the policy on ``tables`` as ``cfg`` says; the checkpoint goes to ``cfg.out``.
+
+    ``view_voxel_m``: the voxel filter the tables' views went through (saved in the
+    checkpoint so that prediction filters an initial view the same way).
+    """
     if cfg.out.exists() and not (cfg.resume or cfg.overwrite):
         raise ConfigError(f"{cfg.out} exists: resume it (--resume) or replace it (--overwrite)")
     if cfg.resume and not cfg.out.exists():
@@ -337,9 +345,9 @@ def train(cfg: TrainConfig, tables: Mapping[str, ObjectTable]) -> TrainResult:
             done = c + 1
             bar.set_postfix(loss=f"{rec.train_loss:.3f}", test=f"{rec.test_reward:.2f}")
             if done % cfg.checkpoint_every == 0 and done < cfg.cycles:
-                _checkpoint(loop, cfg, data, history, done).save(cfg.out)
+                _checkpoint(loop, cfg, data, history, done, view_voxel_m=view_voxel_m).save(cfg.out)
         bar.close()
-        _checkpoint(loop, cfg, data, history, done).save(cfg.out)
+        _checkpoint(loop, cfg, data, history, done, view_voxel_m=view_voxel_m).save(cfg.out)
     finally:
         torch.set_num_threads(threads_before)
     return TrainResult(
