@@ -250,13 +250,14 @@ def eval_cmd(model: Path, as_json: bool, quiet: bool, **kw: Any) -> None:
 @click.option("--model", type=click.Path(path_type=Path), required=True,
               help="Checkpoint from `nbv-train train`.")
 @click.option("--cloud", type=click.Path(path_type=Path), default=None,
-              help="Initial view (.ply, .pcd or .npy, metres; camera or object frame).")
+              help="Initial view (.ply, .pcd or .npy, metres; its frame: --frame).")
 @click.option("--yaw", "yaw_ticks", type=float, default=None,
               help="Yaw of the initial view, motor ticks (with --cloud).")
 @click.option("--pitch", "pitch_ticks", type=float, default=None,
               help="Pitch of the initial view, motor ticks (with --cloud).")
 @click.option("--recording", type=click.Path(path_type=Path), default=None,
-              help="Take the initial view from this recording file instead.")
+              help="Take the initial view from this recording instead (a session "
+                   "directory or one segment file).")
 @click.option("--capture", "capture_index", type=int, default=None,
               help="Capture index in --recording.")
 @click.option("--frame", type=click.Choice(["camera", "object"]), default="camera",
@@ -270,8 +271,13 @@ def predict_cmd(*, model: Path, cloud: Path | None, yaw_ticks: float | None,
                 frame: str, top_k: int, as_json: bool) -> None:
     """Predict the next best view of an initial view.
 
-    Examples: nbv-train predict --model model.pt --cloud view.ply --yaw 2048 --pitch 1800;
-    nbv-train predict --model model.pt --recording rec/obj_0000.mcap --capture 12
+    Prints the next best view as bucket, angles and motor ticks, with the top-k
+    alternatives and their predicted rewards.
+
+    \b
+    Examples:
+      nbv-train predict --model model.pt --cloud view.ply --yaw 2048 --pitch 1800
+      nbv-train predict --model model.pt --recording recordings/mug/SESSION --capture 12
     """
     from trainer.policy.predict import NbvPredictor, read_capture, read_cloud
 
