@@ -1,9 +1,388 @@
-"""``nbv-capture`` subcommands: capture."""
+"""``nbv-capture`` subcommands: capture (``run``, ``status``).
+
+A thin click layer over :mod:`daemon.session` (the loop), :mod:`daemon.rig` (the
+devices), :mod:`daemon.simrig` (``--sim``), :mod:`daemon.lock`, :mod:`daemon.notify` and
+:mod:`daemon.status`.
+
+Exit codes of ``run``: 0 the planned count is reached, or stopped by SIGTERM/SIGINT
+(resumable); 1 a run-time failure (too many consecutive failed poses, a device that
+cannot be connected, a disk error), which a supervisor may retry; 2 a usage or
+configuration error; 75 another process holds the session or the rig; 130 aborted by a
+repeated signal (the files are still readable).
+"""
 
 from __future__ import annotations
 
+import json
+import logging
+import os
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import TYPE_CHECKING
+
 import click
+
+from daemon.errors import ConfigError, DaemonError
+
+if TYPE_CHECKING:
+    from daemon.camera.base import DepthCamera
+    from daemon.motors.base import MotorBus
+    from daemon.schedule import ScheduleKind
+    from daemon.status import StatusSnapshot
+
+log = logging.getLogger("daemon.capture")
+
+EXIT_CONFIG = 2
+EXIT_LOCKED = 75
+
+
+class ConfigClickError(click.ClickException):
+    """A configuration problem (exit code 2: restarting will not help)."""
+
+    exit_code = EXIT_CONFIG
+
+DEFAULT_SIM_SPEED = 20.0
 
 
 def register(group: click.Group) -> None:
     """Add this module's commands to ``group``."""
+    group.add_command(run_cmd)
+    group.add_command(status_cmd)
+
+
+# ------------------------------------------------------------------ logging
+_SYSLOG_PRIORITY = {logging.DEBUG: 7, logging.INFO: 6, logging.WARNING: 4, logging.ERROR: 3,
+                    logging.CRITICAL: 2}
+
+
+class _JournalFormatter(logging.Formatter):
+    """``<priority>logger: message`` (sd-daemon(3) prefixes; journald adds the time)."""
+
+    def format(self, record: logging.LogRecord) -> str:
+        prio = _SYSLOG_PRIORITY.get(record.levelno, 6)
+        return f"<{prio}>{record.name}: {super().format(record)}"
+
+
+def _stderr_is_journal() -> bool:
+    """True when systemd connected stderr to the journal (``$JOURNAL_STREAM``)."""
+    value = os.environ.get("JOURNAL_STREAM", "")
+    if not value or ":" not in value:
+        return False
+    try:
+        dev, ino = (int(v) for v in value.split(":", 1))
+        st = os.fstat(sys.stderr.fileno())
+    except (ValueError, OSError):
+        return False
+    return (st.st_dev, st.st_ino) == (dev, ino)
+
+
+def _configure_journal_logging() -> None:
+    if not _stderr_is_journal():
+        return
+    for handler in logging.getLogger().handlers:
+        handler.setFormatter(_JournalFormatter("%(message)s"))
+
+
+# ------------------------------------------------------------------ helpers
+def _default_out() -> Path:
+    state = os.environ.get("STATE_DIRECTORY")
+    if state:
+        return Path(state.split(":")[0])
+    return Path("captures")
+
+
+def _firmware_attachments(motor_source: Path, camera_cfg: object) -> dict[str, bytes]:
+    """The motor and camera configuration files, stored in every segment."""
+    files: dict[str, bytes] = {}
+    paths = [("motors", motor_source)]
+    cam_source = getattr(camera_cfg, "source_path", None)
+    if cam_source is not None:
+        paths.append(("camera", Path(cam_source)))
+    preset = getattr(getattr(camera_cfg, "device", None), "preset_file", None)
+    if preset is not None:
+        paths.append(("camera", Path(preset)))
+    for kind, path in paths:
+        try:
+            files[f"firmware_config/{kind}/{path.name}"] = path.read_bytes()
+        except OSError as exc:
+            raise ConfigError(f"cannot read {path} to attach it to the recording: {exc}") \
+                from exc
+    return files
+
+
+# ------------------------------------------------------------------ run
+@click.command("run")
+@click.option("--object", "object_name", required=True, metavar="NAME",
+              help="Object to capture (directory name; with --sim a catalogue object, see "
+                   "`nbv-capture objects`).")
+@click.option("--poses", type=click.IntRange(min=1), default=5000, show_default=True,
+              envvar="NBV_CAPTURE_POSES", help="Planned number of poses.")
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
+              envvar="NBV_CAPTURE_SEED", help="Seed of the pose schedule (and of the "
+              "simulated camera noise).")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path),
+              default=None, envvar="NBV_CAPTURE_OUT",
+              help="Recording root; the session goes to OUT/OBJECT/<schedule>-seed<S>. "
+                   "Default: $STATE_DIRECTORY (systemd), else ./captures.")
+@click.option("--config", "motor_config", type=click.Path(exists=True, dir_okay=False,
+              path_type=Path), default=None, envvar="NBV_CAPTURE_MOTOR_CONFIG",
+              help="Motor rig TOML (default: the shipped firmware_config/motors/rig.toml).")
+@click.option("--camera-config", type=click.Path(exists=True, dir_okay=False, path_type=Path),
+              default=None, envvar="NBV_CAPTURE_CAMERA_CONFIG",
+              help="Camera TOML (default: the shipped firmware_config/camera/d415.toml).")
+@click.option("--sim", is_flag=True, help="Use the emulated rig: the motor emulator in its "
+              "own process on a pty (driven by dynamixel-sdk) and a simulated D415. Never "
+              "a silent fallback: without --sim the real hardware is required.")
+@click.option("--sim-speed", type=click.FloatRange(min=0.01), default=None, metavar="X",
+              help=f"Emulator time scale (--sim only; default {DEFAULT_SIM_SPEED:g}): motion "
+                   "runs X times faster than real time.")
+@click.option("--stratified", is_flag=True, help="Stratified schedule: every one of the "
+              "20 x 10 yaw/pitch buckets gets a capture in each block of 200 poses.")
+@click.option("--captures-per-segment", type=click.IntRange(min=1), default=500,
+              show_default=True, help="Captures per MCAP segment file.")
+@click.option("--max-consecutive-failures", type=click.IntRange(min=1), default=10,
+              show_default=True, help="Park and exit non-zero after this many failed "
+              "poses in a row.")
+@click.option("--settle-s", type=click.FloatRange(min=0), default=0.0, show_default=True,
+              help="Wait after each move before grabbing (simulated seconds with --sim).")
+@click.option("--port", default=None, help="Serial port (real rig; default from the config).")
+@click.option("--serial", "camera_serial", default=None,
+              help="RealSense serial number (real rig; default: the first camera).")
+@click.option("--runtime-dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Where the status file goes (default: $RUNTIME_DIRECTORY, else "
+                   "$XDG_RUNTIME_DIR/nbv-capture, else /tmp/nbv-capture-UID).")
+@click.option("--lock-dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Lock files (default: OUT/.locks).")
+@click.option("--progress/--no-progress", default=None,
+              help="Progress bar on stderr (default: when stderr is a terminal).")
+@click.option("--fsync/--no-fsync", default=True, show_default=True,
+              help="fsync every capture (a power cut loses at most the capture in flight).")
+def run_cmd(  # noqa: PLR0917 - one parameter per click option
+    object_name: str, poses: int, seed: int, out_dir: Path | None, motor_config: Path | None,
+    camera_config: Path | None, sim: bool, sim_speed: float | None, stratified: bool,
+    captures_per_segment: int, max_consecutive_failures: int, settle_s: float,
+    port: str | None, camera_serial: str | None, runtime_dir: Path | None,
+    lock_dir: Path | None, progress: bool | None, fsync: bool,
+) -> None:
+    """Capture one object: connect, apply and verify the firmware settings, then for each
+    pose of the schedule move, settle, grab, build the cloud and record it, until the
+    planned count; then park, torque off, close the session.
+
+    Re-running the same command resumes the session (also after a crash or kill): no
+    capture is lost or duplicated. SIGTERM/SIGINT stop after the capture in flight; a
+    second signal aborts the move in flight.
+
+    \b
+    Simulated:  nbv-capture run --sim --object bunny --poses 300
+    Real rig:   nbv-capture -v run --object mug --poses 5000
+    """
+    from daemon.schedule import ScheduleKind
+    from recordings.layout import is_valid_name
+
+    if not is_valid_name(object_name):
+        raise click.BadParameter(f"{object_name!r} is not usable as a directory name "
+                                 "(letters, digits, '.', '_', '-')", param_hint="--object")
+    if sim_speed is not None and not sim:
+        raise click.UsageError("--sim-speed needs --sim")
+    if sim and (port is not None or camera_serial is not None):
+        raise click.UsageError("--port and --serial are for the real rig, not --sim")
+    _configure_journal_logging()
+    out = out_dir if out_dir is not None else _default_out()
+    speed = sim_speed if sim_speed is not None else DEFAULT_SIM_SPEED
+    try:
+        result_code = _run(
+            object_name=object_name, poses=poses, seed=seed, out=out,
+            motor_config=motor_config, camera_config=camera_config, sim=sim, sim_speed=speed,
+            schedule=ScheduleKind.STRATIFIED if stratified else ScheduleKind.UNIFORM,
+            captures_per_segment=captures_per_segment,
+            max_consecutive_failures=max_consecutive_failures, settle_s=settle_s, port=port,
+            camera_serial=camera_serial, runtime_dir=runtime_dir, lock_dir=lock_dir,
+            progress=sys.stderr.isatty() if progress is None else progress, fsync=fsync)
+    except click.ClickException:
+        raise
+    except ConfigError as exc:
+        raise ConfigClickError(str(exc)) from exc
+    except DaemonError as exc:
+        raise click.ClickException(str(exc)) from exc
+    sys.exit(result_code)
+
+
+def _run(*, object_name: str, poses: int, seed: int, out: Path, motor_config: Path | None,
+         camera_config: Path | None, sim: bool, sim_speed: float, schedule: ScheduleKind,
+         captures_per_segment: int, max_consecutive_failures: int, settle_s: float,
+         port: str | None, camera_serial: str | None, runtime_dir: Path | None,
+         lock_dir: Path | None, progress: bool, fsync: bool) -> int:
+    from daemon.camera.config import load_camera_config
+    from daemon.lock import DeviceLock, FileLock, LockHeldError, LockSet, rig_lock, session_lock
+    from daemon.motors.config import load_rig_config
+    from daemon.notify import SdNotifier
+    from daemon.rig import Rig, RigPolicy, geometry_from_motor_config
+    from daemon.session import (
+        CaptureSession,
+        SessionConfig,
+        SessionMismatchError,
+        StopRequest,
+        install_signal_handlers,
+    )
+    from daemon.status import runtime_dir as default_runtime_dir
+
+    motor_cfg = load_rig_config(motor_config)
+    if port is not None:
+        motor_cfg = motor_cfg.replace(port=port)
+    camera_cfg = load_camera_config(camera_config)
+    geometry = geometry_from_motor_config(motor_cfg)
+    attachments = _firmware_attachments(motor_cfg.source, camera_cfg)
+    try:
+        cfg = SessionConfig(
+            object_name=object_name, out_dir=out, poses=poses, seed=seed, schedule=schedule,
+            captures_per_segment=captures_per_segment,
+            max_consecutive_failures=max_consecutive_failures, fsync=fsync, progress=progress,
+            sim=sim, attachments=attachments,
+            extra={"rig": "simulated" if sim else "hardware",
+                   **({"sim_speed": f"{sim_speed:g}"} if sim else {})},
+        )
+    except ValueError as exc:
+        raise click.UsageError(str(exc)) from exc
+    locks_at = lock_dir if lock_dir is not None else out / ".locks"
+    locks: list[FileLock | DeviceLock] = [session_lock(locks_at, object_name, cfg.session_id)]
+    if not sim:
+        locks.extend(rig_lock(locks_at, motor_cfg.port).locks)
+    stop = StopRequest()
+    restore_signals = install_signal_handlers(stop)
+    notifier = SdNotifier()
+    sim_rig = None
+    try:
+        try:
+            held = LockSet(locks)
+            held.acquire()
+        except LockHeldError as exc:
+            click.echo(f"Error: {exc}", err=True)
+            return EXIT_LOCKED
+        try:
+            bus: MotorBus
+            factory: Callable[[], DepthCamera]
+            if sim:
+                from daemon.simrig import SimRig
+
+                sim_rig = SimRig(motor_cfg, camera_cfg, geometry, object_name,
+                                 sim_speed=sim_speed, seed=seed).start()
+                bus = sim_rig.bus
+                factory = sim_rig.camera_factory
+                settle = settle_s / sim_speed
+            else:
+                from daemon.camera.realsense import RealSenseCamera
+                from daemon.motors.driver import DynamixelBus
+
+                bus = DynamixelBus(motor_cfg)
+
+                def factory() -> DepthCamera:
+                    return RealSenseCamera(camera_cfg, geometry, camera_serial)
+
+                settle = settle_s
+            rig = Rig(bus, factory(), RigPolicy(settle_s=settle), camera_factory=factory,
+                      heartbeat=notifier.watchdog)
+            run_dir = runtime_dir if runtime_dir is not None else default_runtime_dir()
+            session = CaptureSession(cfg, rig, geometry, notifier=notifier, stop=stop,
+                                     run_dir=run_dir)
+            log.info("event=start object=%s session=%s poses=%d seed=%d schedule=%s rig=%s "
+                     "pid=%d", object_name, cfg.session_dir, poses, seed, schedule.value,
+                     f"sim(x{sim_speed:g})" if sim else motor_cfg.port, os.getpid())
+            try:
+                result = session.run()
+            except SessionMismatchError as exc:
+                raise ConfigClickError(str(exc)) from exc
+        finally:
+            held.release()
+    finally:
+        if sim_rig is not None:
+            sim_rig.close()
+        restore_signals()
+        notifier.close()
+    summary = (f"{result.state.value}: {result.completed}/{result.planned} poses in "
+               f"{result.session_dir} ({result.ok} ok, {result.failed} failed, "
+               f"{result.written} written by this run)")
+    if result.reason:
+        summary += f"; {result.reason}"
+    click.echo(summary, err=True)
+    return result.exit_code
+
+
+# ------------------------------------------------------------------ status
+@click.command("status")
+@click.option("--object", "object_name", default=None, metavar="NAME",
+              help="Only this object (default: every daemon that left a status file).")
+@click.option("--json", "as_json", is_flag=True, help="Print JSON (for scripts).")
+@click.option("--runtime-dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Where the daemons' status files are (default as for `run`).")
+@click.option("--session", "session_dir", type=click.Path(exists=True, file_okay=False,
+              path_type=Path), default=None,
+              help="Report from a session directory on disk instead (no daemon needed).")
+def status_cmd(object_name: str | None, as_json: bool, runtime_dir: Path | None,
+               session_dir: Path | None) -> None:
+    """Progress, rate, ETA, last error and bucket coverage of capture daemons.
+
+    \b
+    nbv-capture status                 every daemon (running or finished)
+    nbv-capture status --object bunny --json
+    nbv-capture status --session captures/bunny/uniform-seed0
+    """
+    from daemon.status import (
+        format_status,
+        list_status,
+        read_status,
+        status_path,
+    )
+    from daemon.status import runtime_dir as default_runtime_dir
+
+    if session_dir is not None:
+        snaps = [_snapshot_from_disk(session_dir)]
+    else:
+        run_dir = runtime_dir if runtime_dir is not None else default_runtime_dir()
+        if object_name is not None:
+            path = status_path(run_dir, object_name)
+            if not path.exists():
+                raise click.ClickException(
+                    f"no status for object {object_name!r} in {run_dir} (no daemon has run for "
+                    "it since boot; use --session DIR to read a recording, or --runtime-dir)")
+            try:
+                snaps = [read_status(path)]
+            except (OSError, ValueError, KeyError, TypeError) as exc:
+                raise click.ClickException(f"cannot read {path}: {exc}") from exc
+        else:
+            snaps = list_status(run_dir)
+            if not snaps and not as_json:
+                click.echo(f"no capture daemon status files in {run_dir}")
+                return
+    if as_json:
+        docs = [json.loads(s.to_json()) for s in snaps]
+        click.echo(json.dumps(docs[0] if object_name or session_dir else docs, indent=2))
+        return
+    click.echo("\n\n".join(format_status(s) for s in snaps))
+
+
+def _snapshot_from_disk(session_dir: Path) -> StatusSnapshot:
+    """A status snapshot computed from a recording (state DONE/STOPPED, no rate)."""
+    from daemon.schedule import PoseSpace
+    from daemon.session import first_missing, scan_session
+    from daemon.status import DaemonState, StatusSnapshot
+    from recordings.errors import RecordingError
+
+    try:
+        from recordings.reader import open_session
+
+        meta = open_session(session_dir).meta
+        space = PoseSpace.from_rig(meta.rig)
+        existing = scan_session(session_dir, space)
+    except RecordingError as exc:
+        raise click.ClickException(str(exc)) from exc
+    done = set(existing.done)
+    state = DaemonState.DONE if len(done) >= meta.planned_poses else DaemonState.STOPPED
+    return StatusSnapshot(
+        object_name=meta.object_name, session_dir=str(session_dir), pid=0, state=state,
+        planned=meta.planned_poses, completed=len(done), ok=existing.ok,
+        failed=existing.failed, next_index=first_missing(done, meta.planned_poses),
+        n_yaw=space.n_yaw, n_pitch=space.n_pitch, bucket_counts=existing.bucket_counts,
+        schedule=meta.schedule, seed=meta.seed, sim=meta.extra.get("sim") == "true",
+        started_ns=meta.started_ns, message=existing.report,
+    )

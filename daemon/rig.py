@@ -165,7 +165,7 @@ class Rig:
         policy: RigPolicy | None = None,
         *,
         camera_factory: Callable[[], DepthCamera] | None = None,
-        heartbeat: Callable[[], None] | None = None,
+        heartbeat: Callable[[], object] | None = None,
         sleep: Callable[[float], None] = time.sleep,
     ) -> None:
         self.bus = bus

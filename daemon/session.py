@@ -37,6 +37,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
+import shutil
 import signal
 import sys
 import time
@@ -52,10 +53,14 @@ from daemon.notify import SdNotifier
 from daemon.rig import Rig, describe
 from daemon.schedule import GENERATOR_NAME, PoseSchedule, PoseSpace, ScheduleKind
 from daemon.status import DaemonState, StatusSnapshot, status_path, write_status
+from recordings.mcapio import DamageKind
+from recordings.reader import SegmentReport
 from recordings.rig import RigGeometry
 from recordings.types import CameraIntrinsics, Capture, CaptureStatus, SessionMeta
 
 log = logging.getLogger(__name__)
+
+_REPAIRABLE = {DamageKind.NO_FOOTER, DamageKind.TRUNCATED}
 
 EXIT_OK = 0
 EXIT_FAILED = 1
@@ -142,7 +147,8 @@ class ExistingSession:
     ok: int
     failed: int
     bucket_counts: tuple[int, ...]
-    report: str = ""
+    report: str = ""  # damage the reader found, for the log
+    unfinished: tuple[Path, ...] = ()  # segments whose writer died (repaired on resume)
 
     @property
     def completed(self) -> int:
@@ -164,9 +170,8 @@ def scan_session(session_dir: Path, space: PoseSpace) -> ExistingSession:
     done: set[int] = set()
     ok = failed = 0
     session = open_session(session_dir)
-    meta = session.meta
     for cap in session.captures(load_depth=False):
-        if cap.index in done:  # the reader dedupes; guard anyway
+        if cap.index in done:  # a duplicate (should not happen): the first copy counts
             continue
         done.add(cap.index)
         if cap.status is CaptureStatus.OK:
@@ -176,10 +181,68 @@ def scan_session(session_dir: Path, space: PoseSpace) -> ExistingSession:
                 counts[b] += 1
         else:
             failed += 1
-    report = str(getattr(session, "report", "") or "")
-    with contextlib.suppress(Exception):
-        session.close()  # type: ignore[attr-defined]
-    return ExistingSession(meta, frozenset(done), ok, failed, tuple(counts), report)
+    report = session.report
+    unfinished = tuple(seg.path for seg in report.segments if _needs_repair(seg))
+    notes = [f"{seg.path.name}: {d.kind.value}" for seg in report.segments for d in seg.damage]
+    return ExistingSession(session.meta, frozenset(done), ok, failed, tuple(counts),
+                           "; ".join(notes), unfinished)
+
+
+def _needs_repair(seg: SegmentReport) -> bool:
+    """A segment whose writer died: no footer or torn at the end, nothing else wrong."""
+    kinds = {d.kind for d in seg.damage}
+    if kinds - _REPAIRABLE:
+        log.warning("event=damaged_segment path=%s damage=%r (not a torn end: left as it is; "
+                    "`nbv-rec verify` shows it)", seg.path,
+                    "; ".join(d.describe() for d in seg.damage))
+        return False
+    return bool(kinds) or not seg.finalized
+
+
+def repair_segments(paths: tuple[Path, ...], *, compression: str = "zstd") -> int:
+    """Rebuild each unfinished segment in place from its complete captures.
+
+    The recovered copy is written next to it (``.recovering``), the original is kept as
+    ``segment-NNNNN.mcap.torn`` (a hard link; no reader looks at it), then the copy
+    atomically replaces the segment. A crash at any point leaves either the original or
+    the recovered file under the segment's name. Returns the number of captures saved.
+    """
+    from recordings.recover import recover_file
+
+    saved = 0
+    for path in paths:
+        tmp = path.with_name(path.name + ".recovering")
+        tmp.unlink(missing_ok=True)  # left over from a crash during an earlier repair
+        res = recover_file(path, tmp, compression=compression, fsync=True)
+        keep = path.with_name(path.name + ".torn")
+        n = 1
+        while keep.exists():
+            keep = path.with_name(f"{path.name}.torn{n}")
+            n += 1
+        try:
+            os.link(path, keep)
+        except OSError:
+            shutil.copy2(path, keep)
+        tmp.replace(path)
+        _fsync_dir(path.parent)
+        saved += res.saved
+        lost = ",".join("?" if i.index is None else str(i.index) for i in res.lost)
+        log.warning("event=segment_repaired path=%s saved=%d lost=%d lost_indices=%s "
+                    "original=%s", path, res.saved, res.lost_count, lost or "-", keep.name)
+    return saved
+
+
+def _fsync_dir(directory: Path) -> None:
+    try:
+        fd = os.open(directory, os.O_RDONLY | os.O_DIRECTORY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
 
 
 def check_compatible(existing: SessionMeta, wanted: SessionMeta, session_dir: Path) -> None:
@@ -445,6 +508,8 @@ class CaptureSession:
                     f"session {self.cfg.session_dir} holds indices beyond --poses "
                     f"{self.cfg.poses}"
                 )
+        if existing.unfinished:
+            repair_segments(existing.unfinished, compression=self.cfg.compression)
         return existing
 
     # ------------------------------------------------------------ status
@@ -475,7 +540,7 @@ class CaptureSession:
         started_ns = existing.meta.started_ns if existing.meta is not None else time.time_ns()
         self._status(force=True, state=DaemonState.CONNECTING, completed=len(pr.done),
                      ok=pr.ok, failed=pr.failed, bucket_counts=tuple(pr.counts),
-                     next_index=_first_missing(pr.done, cfg.poses))
+                     next_index=first_missing(pr.done, cfg.poses))
         if existing.meta is not None:
             log.info("event=resume session=%s complete=%d/%d ok=%d failed=%d%s",
                      cfg.session_dir, len(pr.done), cfg.poses, pr.ok, pr.failed,
@@ -562,7 +627,7 @@ class CaptureSession:
             self.notifier.watchdog()
             self._status(completed=len(pr.done), ok=pr.ok, failed=pr.failed,
                          consecutive_failures=pr.consecutive,
-                         next_index=_first_missing(pr.done, cfg.poses), seconds_per_pose=spp,
+                         next_index=first_missing(pr.done, cfg.poses), seconds_per_pose=spp,
                          eta_s=(cfg.poses - len(pr.done)) * spp, bucket_counts=tuple(pr.counts))
             if bar is not None:
                 bar.update(1)
@@ -607,7 +672,7 @@ class CaptureSession:
         if state is DaemonState.DONE and completed < self.cfg.poses:
             state = DaemonState.STOPPED
         self._status(force=True, state=state, completed=completed, ok=pr.ok, failed=pr.failed,
-                     next_index=_first_missing(pr.done, self.cfg.poses), message=reason,
+                     next_index=first_missing(pr.done, self.cfg.poses), message=reason,
                      eta_s=None, bucket_counts=tuple(pr.counts))
         log.info("event=finished state=%s complete=%d/%d ok=%d failed=%d written=%d reason=%r",
                  state.value, completed, self.cfg.poses, pr.ok, pr.failed, pr.written, reason)
@@ -615,7 +680,7 @@ class CaptureSession:
                              pr.failed, pr.written, reason, self.timing, aborted=aborted)
 
 
-def _first_missing(done: set[int], planned: int) -> int:
+def first_missing(done: set[int], planned: int) -> int:
     for i in range(planned):
         if i not in done:
             return i
