@@ -295,7 +295,7 @@ class RigScene:
         self._static_cos = np.zeros((H, W), dtype=np.float32)
         self._static_part = np.zeros((H, W), dtype=np.uint8)
         camera_from_rig = np.asarray(np.linalg.inv(rig.rig_from_camera()), dtype=np.float64)
-        statics = [(m, Part.STAND) for m in stand_meshes()] if rig_occluders else []
+        statics = [(_merge(stand_meshes()), Part.STAND)] if rig_occluders else []
         if background:
             statics.append((background_meshes(), Part.BACKGROUND))
         for mesh, label in statics:
