@@ -302,3 +302,42 @@ def test_camera_timeouts_and_a_lost_camera_are_survived(tmp_path: Path) -> None:
         assert verify(session.cfg.session_dir).ok
     finally:
         sim.close()
+
+
+# ------------------------------------------------------------------ crash + resume
+def test_resume_after_a_torn_write_recaptures_the_torn_index(tmp_path: Path) -> None:
+    class CrashingWriter:
+        """Dies (no footer, last capture torn) while writing capture 3, like SIGKILL."""
+
+        def __init__(self, session_dir: Path, meta: SessionMeta, cfg: SessionConfig) -> None:
+            self.inner = default_writer_factory(session_dir, meta, cfg)
+
+        def write_capture(self, capture: Capture) -> None:
+            self.inner.write_capture(capture)
+            if capture.index == 3:
+                path = self.inner.segment_path  # type: ignore[attr-defined]
+                self.inner.abort()  # type: ignore[attr-defined]
+                os.truncate(path, path.stat().st_size - 200)
+                raise KeyboardInterrupt("simulated crash")
+
+        def close(self) -> None:
+            self.inner.close()
+
+    sim, session = build(tmp_path, poses=6, writer_factory=CrashingWriter)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            session.run()
+    finally:
+        sim.close()
+    assert not verify(session.cfg.session_dir).ok  # torn: no footer, capture 3 incomplete
+    sim, session = build(tmp_path, poses=6)
+    try:
+        result = session.run()
+    finally:
+        sim.close()
+    assert result.state is DaemonState.DONE and result.written == 3  # 3, 4, 5
+    caps = captures(session.cfg.session_dir)
+    assert sorted(c.index for c in caps) == list(range(6)) and len(caps) == 6
+    res = verify(session.cfg.session_dir)
+    assert res.ok, res.problems
+    assert (session.cfg.session_dir / "segment-00000.mcap.torn").exists()
