@@ -80,3 +80,22 @@ def test_snapshot_without_sim_uses_the_real_camera_never_a_fallback(tmp_path: Pa
     assert "no Intel RealSense camera found" in text and "USB 3" in text
     assert "Traceback" not in text
     assert not (tmp_path / "c.ply").exists()
+
+
+def test_snapshot_playback_runs_the_real_driver(tmp_path: Path) -> None:
+    from daemon.camera.config import load_camera_config
+    from daemon.camera.sim import SimCamera
+    from daemon.sim.software_device import record_depth_file
+
+    with SimCamera(load_camera_config(), RigGeometry(), "mug", lambda: (2048, 2400)) as cam:
+        frame = cam.capture()
+        intr = cam.intrinsics
+    # the shipped config drops 30 warm-up and 2 settle frames before the captured one
+    rec = record_depth_file(tmp_path / "rec.db3", [frame.depth] * 33, intr)
+    out = tmp_path / "real.ply"
+    code, text = _run("snapshot", "--playback", str(rec), "--object", "mug", "-o", str(out))
+    assert code == 0, text
+    np.testing.assert_array_equal(read_ply_points(out), frame.points_m)
+    header = out.read_bytes()[:600].decode("ascii", "replace")
+    assert f"comment source: recorded file {rec} SIM-D415-REC" in header
+    assert "comment object: mug" in header
