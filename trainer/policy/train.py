@@ -31,6 +31,7 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 from torch import Tensor
+from torch.nn import functional
 from tqdm import tqdm
 
 from trainer.errors import ConfigError, DataError
@@ -193,12 +194,15 @@ class TrainingLoop:
         the greedy action of every training sample (from the training forward pass)."""
         ws = ms.float()
         ws /= ws.sum(dim=(1, 2), keepdim=True).clamp_min(1.0)  # mean over allowed entries
+        # sum_i w_i (p_i - r_i)^2 as one fused op: mse(sqrt(w) p, sqrt(w) r)
+        sws = ws.sqrt_()
+        swrs = rs * sws
         losses: list[Tensor] = []
         outputs: list[Tensor] = []
-        for xb, rb, wb, db in zip(xs.unbind(0), rs.unbind(0), ws.unbind(0), drop_b,
-                                  strict=True):
+        for xb, swr, sw, db in zip(xs.unbind(0), swrs.unbind(0), sws.unbind(0), drop_b,
+                                   strict=True):
             p = self.net(xb, db)
-            loss = ((p - rb).square() * wb).sum()
+            loss = functional.mse_loss(p * sw, swr, reduction="sum")
             self._step(loss)
             losses.append(loss.detach())
             outputs.append(p.detach())
