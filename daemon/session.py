@@ -8,28 +8,34 @@ Session directory
 
 Resume
     The session on disk is read with the tolerant reader (a segment whose writer died is
-    read up to its last complete capture). An index is *complete* once it is recorded,
-    whether OK or FAILED. The loop visits, in increasing order, every index of
-    ``0..planned-1`` that is not complete, at the pose ``schedule.pose(index)``. Because
-    the schedule is a pure function of (seed, index), the result is the set of poses an
-    uninterrupted run produces; nothing is lost (a capture torn by a crash is simply not
-    complete and is captured again) and nothing is duplicated (a complete index is never
-    visited again).
+    read up to its last complete capture) and every such unfinished segment is rebuilt
+    in place from its complete captures (:func:`repair_segments`; the original is kept as
+    ``segment-NNNNN.mcap.torn``), so that the finished session passes ``nbv-rec verify``.
+    An index is *complete* once it is recorded, whether OK or FAILED. The loop visits, in
+    increasing order, every index of ``0..planned-1`` that is not complete, at the pose
+    ``schedule.pose(index)``. Because the schedule is a pure function of (seed, index),
+    the result is the set of poses an uninterrupted run produces; nothing is lost (a
+    capture torn by a crash is not complete and is captured again) and nothing is
+    duplicated (a complete index is never visited again). Resuming with other settings
+    (seed, schedule, planned count, rig limits) is refused (:class:`SessionMismatchError`).
 
 Failed poses
     A pose that fails after the rig's retry budget is written with status FAILED and its
     reason, counts as complete, and is not retried on resume (it stays visible in the
-    recording instead of being silently replaced). ``max_consecutive_failures`` failed
-    poses in a row stop the run: the rig is parked and the result is FAILED (non-zero
-    exit), so a supervisor (systemd) can restart it.
+    recording instead of being silently replaced, and a resumed run equals an
+    uninterrupted one). ``max_consecutive_failures`` failed poses in a row stop the run:
+    the rig is parked and the result is FAILED (non-zero exit), so a supervisor (systemd)
+    can restart it.
 
 Stopping
     :class:`StopRequest` is set by the signal handlers (:func:`install_signal_handlers`).
     The first SIGTERM/SIGINT lets the view in flight finish and be written, then the
     segment is closed, the rig parked and torqued off (state STOPPED, exit 0). A second
-    signal aborts at once (:class:`AbortNow`), except while a capture is being written:
-    then the write completes first, so the files stay readable; the rig is torqued off
-    without parking.
+    signal aborts the move in flight through the driver (``abort()``: no exception is
+    thrown into the serial I/O); that view is not recorded, the segment is closed and the
+    rig torqued off without parking (exit 130). A third raises :class:`AbortNow` into
+    whatever runs, except while a capture is being written or the files are being closed,
+    so the files always stay readable.
 """
 
 from __future__ import annotations
@@ -584,7 +590,7 @@ class CaptureSession:
     def _loop(self, todo: list[int], pr: _Progress, bar: Any) -> tuple[DaemonState, str]:
         cfg = self.cfg
         run_t0 = time.perf_counter()
-        for index in todo:
+        for k, index in enumerate(todo):
             if self.stop.stop_requested:
                 return DaemonState.STOPPED, f"stopped by {self.stop.reason}"
             t0 = time.perf_counter()
@@ -627,7 +633,9 @@ class CaptureSession:
             self.notifier.watchdog()
             self._status(completed=len(pr.done), ok=pr.ok, failed=pr.failed,
                          consecutive_failures=pr.consecutive,
-                         next_index=first_missing(pr.done, cfg.poses), seconds_per_pose=spp,
+                         # every index before todo[k + 1] is complete now
+                         next_index=todo[k + 1] if k + 1 < len(todo) else cfg.poses,
+                         seconds_per_pose=spp,
                          eta_s=(cfg.poses - len(pr.done)) * spp, bucket_counts=tuple(pr.counts))
             if bar is not None:
                 bar.update(1)

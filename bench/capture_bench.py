@@ -1,0 +1,194 @@
+"""Capture daemon benchmark on the emulated rig: throughput, own overhead, steady memory.
+
+Runs the real sampling loop (:class:`daemon.session.CaptureSession`) in this process
+against the emulated rig (dynamixel-sdk driving the motor emulator process on a pty, and
+the simulated D415 rendering a catalogue object), with the real MCAP writer.
+
+Figures printed:
+
+* captures per second at a sim speed high enough that motion is not the bottleneck;
+* where each capture's wall time goes: moving (driver + emulated motion), grabbing
+  (render + D415 noise + librealsense filters and point cloud + crop), and the daemon's
+  own overhead = everything else (schedule, building the Capture, MCAP encoding and
+  compression, write + fsync, status file, sd_notify, bookkeeping). Target: < 30 ms;
+* resident memory (VmRSS) over the run: growth after warm-up, and the slope of a
+  least-squares line through the samples (MB per 1,000 captures).
+
+    .venv/bin/python bench/capture_bench.py            # 2,000 captures at 1280x720
+    .venv/bin/python bench/capture_bench.py --quick    # 200 captures at 320x180
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from daemon.camera.config import load_camera_config  # noqa: E402
+from daemon.motors.config import load_rig_config  # noqa: E402
+from daemon.rig import Rig, ViewResult, geometry_from_motor_config  # noqa: E402
+from daemon.schedule import Pose, ScheduleKind  # noqa: E402
+from daemon.session import (  # noqa: E402
+    CaptureSession,
+    CaptureWriter,
+    SessionConfig,
+    default_writer_factory,
+)
+from daemon.simrig import SimRig  # noqa: E402
+from recordings.types import Capture, SessionMeta  # noqa: E402
+
+OVERHEAD_TARGET_S = 0.030
+MEMORY_GROWTH_LIMIT_MB = 5.0
+
+
+def rss_mb() -> float:
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024.0
+    return float("nan")
+
+
+class Probe:
+    """Per-capture timings and memory samples, collected through thin wrappers."""
+
+    def __init__(self, rss_every: int) -> None:
+        self.rss_every = rss_every
+        self.view_busy_s: list[float] = []  # move + settle + grab of each view
+        self.move_s: list[float] = []
+        self.grab_s: list[float] = []
+        self.write_s: list[float] = []
+        self.loop_marks: list[float] = []  # perf_counter at the end of each write
+        self.rss: list[tuple[int, float]] = []
+
+
+def instrument(rig: Rig, probe: Probe) -> None:
+    inner_view = rig.view
+
+    def view(goal: Pose) -> ViewResult:
+        res = inner_view(goal)
+        t = res.timing
+        probe.view_busy_s.append(t.move_s + t.settle_s + t.grab_s)
+        probe.move_s.append(t.move_s)
+        probe.grab_s.append(t.grab_s)
+        return res
+
+    rig.view = view  # type: ignore[method-assign]
+
+
+def writer_factory(probe: Probe):  # type: ignore[no-untyped-def]
+    class ProbedWriter:
+        def __init__(self, session_dir: Path, meta: SessionMeta, cfg: SessionConfig) -> None:
+            self.inner = default_writer_factory(session_dir, meta, cfg)
+            self.n = 0
+
+        def write_capture(self, capture: Capture) -> None:
+            t0 = time.perf_counter()
+            self.inner.write_capture(capture)
+            t1 = time.perf_counter()
+            probe.write_s.append(t1 - t0)
+            probe.loop_marks.append(t1)
+            self.n += 1
+            if self.n % probe.rss_every == 0:
+                probe.rss.append((self.n, rss_mb()))
+
+        def close(self) -> None:
+            self.inner.close()
+
+    def make(session_dir: Path, meta: SessionMeta, cfg: SessionConfig) -> CaptureWriter:
+        return ProbedWriter(session_dir, meta, cfg)
+
+    return make
+
+
+def pct(values: list[float], q: float) -> float:
+    return float(np.percentile(np.asarray(values), q)) if values else float("nan")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--quick", action="store_true", help="200 captures at 320x180 (seconds)")
+    ap.add_argument("--captures", type=int, default=None, help="default 2000 (200 quick)")
+    ap.add_argument("--width", type=int, default=None, help="depth width (default 1280)")
+    ap.add_argument("--height", type=int, default=None, help="depth height (default 720)")
+    ap.add_argument("--sim-speed", type=float, default=1000.0)
+    ap.add_argument("--object", default="bunny")
+    ap.add_argument("--no-fsync", action="store_true", help="do not fsync every capture")
+    ap.add_argument("--out", type=Path, default=None, help="recording root (default: tmp)")
+    args = ap.parse_args()
+    n = args.captures or (200 if args.quick else 2000)
+    width = args.width or (320 if args.quick else 1280)
+    height = args.height or (180 if args.quick else 720)
+
+    motors = load_rig_config()
+    cam = load_camera_config()
+    cam = dataclasses.replace(cam, stream=dataclasses.replace(cam.stream, width=width,
+                                                              height=height))
+    geometry = geometry_from_motor_config(motors)
+    probe = Probe(rss_every=max(1, n // 40))
+    tmp = tempfile.TemporaryDirectory(prefix="capture-bench-")
+    out = args.out or Path(tmp.name)
+    print(f"capture bench: {n} captures of {args.object!r} at {width}x{height}, sim speed "
+          f"{args.sim_speed:g}, fsync {'off' if args.no_fsync else 'on'}, out {out}")
+    with SimRig(motors, cam, geometry, args.object, sim_speed=args.sim_speed) as sim:
+        rig = Rig(sim.bus, sim.camera_factory(), camera_factory=sim.camera_factory)
+        instrument(rig, probe)
+        cfg = SessionConfig(object_name=args.object, out_dir=out, poses=n, seed=1,
+                            schedule=ScheduleKind.UNIFORM, fsync=not args.no_fsync,
+                            status_interval_s=1.0)
+        session = CaptureSession(cfg, rig, geometry, run_dir=out / "run",
+                                 writer_factory=writer_factory(probe))
+        t0 = time.perf_counter()
+        result = session.run()
+        wall = time.perf_counter() - t0
+    if result.completed != n:
+        print(f"FAILED: only {result.completed}/{n} captures ({result.reason})")
+        return 1
+
+    tm = result.timing
+    # per-capture overhead: loop period minus the time spent in the rig's move/settle/grab
+    periods = np.diff(np.asarray(probe.loop_marks))
+    busy = np.asarray(probe.view_busy_s[1:len(periods) + 1])
+    overhead = list(periods - busy)
+    loop_rate = tm.n / tm.total_s
+    print(f"  wall time {wall:.1f} s including connect; loop {tm.total_s:.1f} s for {tm.n} "
+          f"captures = {loop_rate:.1f} captures/s ({1000 * tm.total_s / tm.n:.1f} ms each)")
+    print(f"  per capture (mean): move {1000 * tm.per_pose(tm.move_s):.1f} ms, grab/render "
+          f"{1000 * tm.per_pose(tm.grab_s):.1f} ms, write {1000 * tm.per_pose(tm.write_s):.1f} "
+          f"ms (of the overhead)")
+    mean_ovh = tm.per_pose(tm.overhead_s)
+    print(f"  daemon overhead per capture: mean {1000 * mean_ovh:.1f} ms, median "
+          f"{1000 * pct(overhead, 50):.1f} ms, p95 {1000 * pct(overhead, 95):.1f} ms, "
+          f"max {1000 * max(overhead):.1f} ms  (target < {1000 * OVERHEAD_TARGET_S:.0f} ms: "
+          f"{'OK' if mean_ovh < OVERHEAD_TARGET_S else 'MISSED'})")
+    print(f"  write (encode + compress + flush{'' if args.no_fsync else ' + fsync'}): median "
+          f"{1000 * statistics.median(probe.write_s):.1f} ms, p95 "
+          f"{1000 * pct(probe.write_s, 95):.1f} ms")
+    size_mb = sum(p.stat().st_size for p in cfg.session_dir.glob("segment-*.mcap")) / 2**20
+    print(f"  recording: {size_mb:.1f} MB in {len(list(cfg.session_dir.glob('segment-*')))} "
+          f"segment(s), {1024 * size_mb / n:.0f} kB per capture")
+    warm = [(i, r) for i, r in probe.rss if i >= n // 10]
+    if len(warm) >= 2:
+        xs = np.array([i for i, _ in warm], dtype=float)
+        ys = np.array([r for _, r in warm])
+        slope = float(np.polyfit(xs, ys, 1)[0]) * 1000.0
+        growth = ys[-1] - ys[0]
+        print(f"  memory (VmRSS): {ys[0]:.1f} MB after {int(xs[0])} captures -> {ys[-1]:.1f} "
+              f"MB after {int(xs[-1])}: growth {growth:+.1f} MB, slope {slope:+.2f} MB per "
+              f"1,000 captures (limit {MEMORY_GROWTH_LIMIT_MB:g} MB: "
+              f"{'OK' if growth < MEMORY_GROWTH_LIMIT_MB else 'MISSED'})")
+    tmp.cleanup()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
