@@ -84,22 +84,27 @@ def test_same_seed_same_run_other_seed_other_run(tmp_path: Path,
     assert not torch.equal(cks[0].model_state["out.weight"], cks[2].model_state["out.weight"])
 
 
+@pytest.mark.parametrize(
+    ("error", "saved_at"),
+    [(KeyboardInterrupt, 3), (RuntimeError, 2)],  # Ctrl-C saves the last cycle boundary;
+)  # any other failure leaves the last periodic checkpoint (as a kill would)
 def test_resume_after_a_crash_equals_an_uninterrupted_run(
-    tmp_path: Path, tables: dict[str, ObjectTable], monkeypatch: pytest.MonkeyPatch
+    tmp_path: Path, tables: dict[str, ObjectTable], monkeypatch: pytest.MonkeyPatch,
+    error: type[BaseException], saved_at: int,
 ) -> None:
     full = train(_cfg(tmp_path, "full.pt", checkpoint_every=2), tables)
     real_cycle = train_mod.TrainingLoop.cycle
 
     def crashing(self: train_mod.TrainingLoop, number: int) -> CycleRecord:
         if number == 4:
-            raise KeyboardInterrupt  # killed during cycle 4
+            raise error  # during cycle 4
         return real_cycle(self, number)
 
     monkeypatch.setattr(train_mod.TrainingLoop, "cycle", crashing)
     cfg = _cfg(tmp_path, "part.pt", checkpoint_every=2)
-    with pytest.raises(KeyboardInterrupt):
+    with pytest.raises(error):
         train(cfg, tables)
-    assert Checkpoint.load(cfg.out).cycles_done == 2  # the last periodic checkpoint
+    assert Checkpoint.load(cfg.out).cycles_done == saved_at
     monkeypatch.setattr(train_mod.TrainingLoop, "cycle", real_cycle)
     resumed = train(dataclasses.replace(cfg, resume=True), tables)
     assert resumed.cycles_done == 4

@@ -21,6 +21,7 @@ statistics and samples are independent, so they are evaluated as one large batch
 
 from __future__ import annotations
 
+import copy
 import logging
 import time
 from collections.abc import Mapping
@@ -278,7 +279,7 @@ def _checkpoint(
         cycles_done=done,
         steps_done=loop.step,
         history=list(history),
-        optimizer_state=loop.opt.state_dict(),
+        optimizer_state=copy.deepcopy(loop.opt.state_dict()),
         generator_state=loop.gen.get_state(),
     )
 
@@ -343,15 +344,28 @@ def train(
             unit="cycle",
             disable=not cfg.show_progress,
         )
-        for c in bar:
-            rec = loop.cycle(c + 1)
-            history.append(rec)
-            done = c + 1
-            bar.set_postfix(loss=f"{rec.train_loss:.3f}", test=f"{rec.test_reward:.2f}")
-            if done % cfg.checkpoint_every == 0 and done < cfg.cycles:
-                _checkpoint(loop, cfg, data, history, done, view_voxel_m=view_voxel_m).save(cfg.out)
-        bar.close()
-        _checkpoint(loop, cfg, data, history, done, view_voxel_m=view_voxel_m).save(cfg.out)
+        saved = done
+        snapshot: Checkpoint | None = None  # the state at the last cycle boundary
+        try:
+            for c in bar:
+                rec = loop.cycle(c + 1)
+                history.append(rec)
+                done = c + 1
+                bar.set_postfix(loss=f"{rec.train_loss:.3f}", test=f"{rec.test_reward:.2f}")
+                snapshot = _checkpoint(loop, cfg, data, history, done, view_voxel_m=view_voxel_m)
+                if done % cfg.checkpoint_every == 0 or done == cfg.cycles:
+                    snapshot.save(cfg.out)
+                    saved = done
+        except KeyboardInterrupt:
+            if snapshot is not None and snapshot.cycles_done > saved:
+                snapshot.save(cfg.out)
+                log.warning("interrupted: saved %s at cycle %d (continue with --resume)",
+                            cfg.out, snapshot.cycles_done)
+            raise
+        finally:
+            bar.close()
+        if saved != done or not cfg.out.exists():
+            _checkpoint(loop, cfg, data, history, done, view_voxel_m=view_voxel_m).save(cfg.out)
     finally:
         torch.set_num_threads(threads_before)
     return TrainResult(
