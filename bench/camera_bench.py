@@ -13,6 +13,7 @@ Run:  .venv/bin/python bench/camera_bench.py [--quick] [--frames N] [--object NA
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import sys
 import time
@@ -63,18 +64,20 @@ def bench_fps(object_name: str, frames: int, seed: int) -> float:
     setup_s = time.perf_counter() - t0
     poses.next()
     cam.capture()  # first capture warms caches
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for _ in range(frames):
         poses.next()
         cam.capture()
-    total = time.perf_counter() - t0
+    total, cpu = time.perf_counter() - t0, time.process_time() - c0
     fps = frames / total
     st = cfg.stream
     print(f"simulated D415, {st.width}x{st.height} z16, object {object_name}, {frames} frames "
           f"at random poses")
     print(f"  setup (scene build, static render, noise bank): {setup_s:.2f} s")
     print(f"  capture(): {1000 * total / frames:.1f} ms/frame = {fps:.1f} frames/s "
-          f"(target >= {TARGET_FPS:g}: {'met' if fps >= TARGET_FPS else 'NOT met'})")
+          f"(target >= {TARGET_FPS:g}: {'met' if fps >= TARGET_FPS else 'NOT met'}); "
+          f"CPU {1000 * cpu / frames:.1f} ms/frame, all threads (load average now "
+          f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)")
 
     # stage breakdown with the camera's own parts
     times: dict[str, list[float]] = {}
@@ -87,7 +90,7 @@ def bench_fps(object_name: str, frames: int, seed: int) -> float:
         with _timed(times, "render (RaycastingScene)"):
             r = scene.render(yaw, pitch)
         with _timed(times, "D415 noise model"):
-            z16 = synth.frame(r.depth_m, r.cos_incidence, r.dynamic_rows, rng)
+            z16 = synth.frame(r.depth_m, r.cos_incidence, r.dynamic_box, rng)
         with _timed(times, "rs.software_device push + queue"):
             sensor.push(z16)
             frame = sensor.wait(1000)

@@ -185,6 +185,6 @@ class SimCamera(CameraDriver):
         rng = np.random.default_rng([self.seed, self._capture_index, 1 + self._frame_index])
         self._frame_index += 1
         r = self._render
-        z16 = self._synth.frame(r.depth_m, r.cos_incidence, r.dynamic_rows, rng)
+        z16 = self._synth.frame(r.depth_m, r.cos_incidence, r.dynamic_box, rng)
         self._sensor.push(z16)
         return self._sensor.wait(timeout_ms)

@@ -58,28 +58,43 @@ class D415NoiseModel:
     def min_depth_m(self) -> float:
         return self.fb / self.cfg.max_disparity_px
 
-    def shadow_mask(self, depth_m: NDArray[np.float32]) -> NDArray[np.bool_]:
-        """Pixels the right imager cannot see (stereo occlusion and the left band)."""
+    def right_positions(self, depth_m: NDArray[np.float32],
+                        u_offset: int = 0) -> NDArray[np.float32]:
+        """``u - d(u)``: where each pixel lands in the right image (inf: no surface)."""
         hit = np.isfinite(depth_m)
         disp = np.zeros(depth_m.shape, dtype=np.float32)
         np.divide(np.float32(self.fb), depth_m, out=disp, where=hit)
-        u = np.arange(depth_m.shape[1], dtype=np.float32)[None, :]
-        right = np.where(hit, u - disp, np.float32(np.inf))
+        u = np.arange(u_offset, u_offset + depth_m.shape[1], dtype=np.float32)[None, :]
+        return np.where(hit, u - disp, np.float32(np.inf))
+
+    def shadow_mask(self, depth_m: NDArray[np.float32], *, u_offset: int = 0,
+                    right_min: NDArray[np.float32] | None = None) -> NDArray[np.bool_]:
+        """Pixels the right imager cannot see (stereo occlusion and the left band).
+
+        For a window of a wider image starting at column ``u_offset``, ``right_min``
+        gives, per row, the minimum of ``u - d(u)`` over the columns right of it."""
+        hit = np.isfinite(depth_m)
+        right = self.right_positions(depth_m, u_offset)
         suffix = np.minimum.accumulate(right[:, ::-1], axis=1)[:, ::-1]
-        nxt = np.full_like(right, np.inf)
+        nxt = np.empty_like(right)
         nxt[:, :-1] = suffix[:, 1:]
+        nxt[:, -1] = np.inf
+        if right_min is not None:
+            np.minimum(nxt, right_min[:, None], out=nxt)
         return hit & ((nxt < right - self.cfg.shadow_tolerance_px) | (right < 0))
 
     def apply(self, depth_m: NDArray[np.float32], cos_incidence: NDArray[np.float32],
-              rng: np.random.Generator, depth_unit_m: float) -> NDArray[np.uint16]:
-        """A z16 frame (0 = no depth) from a noise-free render."""
+              rng: np.random.Generator, depth_unit_m: float, *, u_offset: int = 0,
+              right_min: NDArray[np.float32] | None = None) -> NDArray[np.uint16]:
+        """A z16 frame (0 = no depth) from a noise-free render (or a window of one:
+        see :meth:`shadow_mask` for ``u_offset`` and ``right_min``)."""
         cfg = self.cfg
         z = np.asarray(depth_m, dtype=np.float32)
         if not cfg.enabled:
             return _quantise(z, np.isfinite(z) & (z > 0), depth_unit_m)
         valid = np.isfinite(z) & (z > 0) & (z >= self.min_depth_m)
         if cfg.stereo_shadow:
-            valid &= ~self.shadow_mask(z)
+            valid &= ~self.shadow_mask(z, u_offset=u_offset, right_min=right_min)
         flat_valid = valid.reshape(-1)
         # grazing incidence
         cos_start = math.cos(math.radians(cfg.grazing_start_deg))
@@ -144,11 +159,12 @@ class FrameSynthesizer:
     """Noisy z16 frames of a scene whose static part (stand, background) never moves.
 
     The static part's noisy frame is drawn from a bank of ``bank_size`` realisations
-    made once; only the rows where the moving parts are (``Render.dynamic_rows``, which
-    hold every pixel of the object, its occluders and their stereo shadows, because the
-    shadow runs along rows) get fresh noise each frame. Pixels outside those rows are
-    far outside the crop box, so this saves most of the per-frame work without changing
-    any cloud.
+    made once; only the rectangle where the moving parts are (``Render.dynamic_box``),
+    widened to the left by their largest disparity (the farthest their stereo shadow
+    reaches), gets fresh noise each frame. The shadow cast into it by static parts to
+    its right comes from a precomputed suffix minimum, so shadows are exact. Pixels
+    outside the rectangle are static and far outside the crop box: this saves most of
+    the per-frame work without changing any cloud.
     """
 
     def __init__(self, model: D415NoiseModel, static_depth_m: NDArray[np.float32],
@@ -159,12 +175,31 @@ class FrameSynthesizer:
         self.bank = [model.apply(static_depth_m, static_cos,
                                  np.random.default_rng([seed, 0x5747, k]), depth_unit_m)
                      for k in range(bank_size)]
+        right = model.right_positions(static_depth_m)
+        suffix = np.minimum.accumulate(right[:, ::-1], axis=1)[:, ::-1]
+        # _right_min[:, c]: min of u - d(u) over static columns >= c (inf past the edge)
+        self._right_min = np.concatenate(
+            [suffix, np.full((suffix.shape[0], 1), np.inf, dtype=np.float32)], axis=1)
+
+    def window(self, depth_m: NDArray[np.float32],
+               box: tuple[int, int, int, int]) -> tuple[int, int, int, int]:
+        """The rectangle that gets fresh noise for a render whose moving parts are in
+        ``box`` (v0, v1, u0, u1)."""
+        v0, v1, u0, u1 = box
+        if v1 <= v0 or u1 <= u0:
+            return 0, 0, 0, 0
+        z = depth_m[v0:v1, u0:u1]
+        near = float(np.min(z)) if np.isfinite(z).any() else np.inf
+        reach = math.ceil(self.model.fb / near) + 1 if np.isfinite(near) else 0
+        return v0, v1, max(0, u0 - reach), u1
 
     def frame(self, depth_m: NDArray[np.float32], cos_incidence: NDArray[np.float32],
-              dynamic_rows: tuple[int, int], rng: np.random.Generator) -> NDArray[np.uint16]:
+              dynamic_box: tuple[int, int, int, int],
+              rng: np.random.Generator) -> NDArray[np.uint16]:
         out = self.bank[int(rng.integers(len(self.bank)))].copy()
-        r0, r1 = dynamic_rows
-        if r1 > r0:
-            out[r0:r1] = self.model.apply(depth_m[r0:r1], cos_incidence[r0:r1], rng,
-                                          self.depth_unit_m)
+        v0, v1, c0, c1 = self.window(depth_m, dynamic_box)
+        if v1 > v0 and c1 > c0:
+            out[v0:v1, c0:c1] = self.model.apply(
+                depth_m[v0:v1, c0:c1], cos_incidence[v0:v1, c0:c1], rng, self.depth_unit_m,
+                u_offset=c0, right_min=self._right_min[v0:v1, c1])
         return out

@@ -71,7 +71,8 @@ class Render:
     depth_m: NDArray[np.float32]
     cos_incidence: NDArray[np.float32]
     part: NDArray[np.uint8]
-    dynamic_rows: tuple[int, int] = (0, 0)  # rows that differ from the static render
+    # (v0, v1, u0, u1): every pixel outside this rectangle equals the static render
+    dynamic_box: tuple[int, int, int, int] = (0, 0, 0, 0)
 
 
 Mesh = tuple[NDArray[np.float32], NDArray[np.int32]]
@@ -226,14 +227,14 @@ class _Group:
 
     def cast(self, rays: PinholeRays, camera_from_group: NDArray[np.float64],
              depth: NDArray[np.float32], cos: NDArray[np.float32],
-             part: NDArray[np.uint8]) -> tuple[int, int]:
+             part: NDArray[np.uint8]) -> tuple[int, int, int, int]:
         """Ray-cast this group, keep the nearer hits in (depth, cos, part); return the
-        rows (v0, v1) of the rectangle cast."""
+        rectangle (v0, v1, u0, u1) cast."""
         import open3d as o3d
 
         v0, v1, u0, u1 = self.roi(rays, camera_from_group)
         if v1 <= v0 or u1 <= u0:
-            return 0, 0
+            return 0, 0, 0, 0
         group_from_camera = np.linalg.inv(camera_from_group)
         R = group_from_camera[:3, :3].astype(np.float32)
         h, w = v1 - v0, u1 - u0
@@ -253,7 +254,7 @@ class _Group:
             depth[v0 + rr, u0 + cc] = t[nearer]
             cos[v0 + rr, u0 + cc] = c
             part[v0 + rr, u0 + cc] = int(self.part)
-        return v0, v1
+        return v0, v1, u0, u1
 
 
 def rod_attachment_y(mesh: Mesh) -> float:
@@ -335,13 +336,14 @@ class RigScene:
         depth = self._static_depth.copy()
         cos = self._static_cos.copy()
         part = self._static_part.copy()
-        rows = []
+        boxes = []
         camera_from_arm = self.camera_from_arm(pitch_ticks)
         for group in self._arm:
-            rows.append(group.cast(self.rays, camera_from_arm, depth, cos, part))
-        rows.append(self._object.cast(self.rays, self.camera_from_object(
+            boxes.append(group.cast(self.rays, camera_from_arm, depth, cos, part))
+        boxes.append(self._object.cast(self.rays, self.camera_from_object(
             yaw_ticks, pitch_ticks, pose_error), depth, cos, part))
-        spans = [r for r in rows if r[1] > r[0]]
-        dyn = (min(r[0] for r in spans), max(r[1] for r in spans)) if spans else (0, 0)
-        return Render(depth_m=depth, cos_incidence=cos, part=part, dynamic_rows=dyn)
+        boxes = [b for b in boxes if b[1] > b[0]]
+        dyn = ((min(b[0] for b in boxes), max(b[1] for b in boxes),
+                min(b[2] for b in boxes), max(b[3] for b in boxes)) if boxes else (0, 0, 0, 0))
+        return Render(depth_m=depth, cos_incidence=cos, part=part, dynamic_box=dyn)
 

@@ -143,15 +143,46 @@ def test_seeded_and_reproducible() -> None:
     assert (a != c).any()
 
 
-def test_frame_synthesizer_fresh_noise_only_in_dynamic_rows() -> None:
-    model = D415NoiseModel(QUIET, FX)
-    static, cos = _flat(1.0, (60, 80))
+def test_window_shadow_equals_full_frame_shadow() -> None:
+    """The shadow of a window (with the suffix minimum of what lies right of it) is
+    exactly that window of the full-frame shadow."""
+    model = D415NoiseModel(NoiseConfig(), FX)
+    rng = np.random.default_rng(8)
+    depth = np.full((30, 500), 1.2, dtype=np.float32)
+    depth[:, 400:430] = 0.5  # a static near post right of the window
+    depth[5:25, 200:260] = 0.45  # the moving part, inside the window
+    depth[rng.random(depth.shape) < 0.05] = np.inf
+    full = model.shadow_mask(depth)
+    c0, c1 = 150, 300
+    right = model.right_positions(depth)
+    right_min = right[:, c1:].min(axis=1)
+    win = model.shadow_mask(depth[:, c0:c1], u_offset=c0, right_min=right_min)
+    np.testing.assert_array_equal(win, full[:, c0:c1])
+    assert win.any() and not win.all()
+
+
+def test_frame_synthesizer_fresh_noise_only_in_the_dynamic_window() -> None:
+    model = D415NoiseModel(NoiseConfig(dropout_fraction=0, flying_pixel_fraction=0), FX)
+    static, cos = _flat(1.0, (60, 400))
+    static[:, 350:370] = 0.6  # a static post: it shadows the wall left of it
     synth = FrameSynthesizer(model, static, cos, 0.0001, seed=1, bank_size=2)
     scene = static.copy()
-    scene[20:30] = 0.55
-    frames = [synth.frame(scene, cos, (18, 32), np.random.default_rng(k)) for k in range(4)]
+    scene[20:30, 200:240] = 0.55  # the moving part
+    box = (18, 32, 198, 242)
+    v0, v1, c0, c1 = synth.window(scene, box)
+    reach = FX * 0.055 / 0.55
+    assert (v0, v1, c1) == (18, 32, 242) and c0 == pytest.approx(198 - reach, abs=2)
+    frames = [synth.frame(scene, cos, box, np.random.default_rng(k)) for k in range(4)]
+    outside = np.ones(scene.shape, dtype=bool)
+    outside[v0:v1, c0:c1] = False
     for f in frames:
-        assert any(np.array_equal(f[:18], b[:18]) and np.array_equal(f[32:], b[32:])
-                   for b in synth.bank)
-        assert np.all(np.abs(f[20:30] * 1e-4 - 0.55) < 0.005)
-    assert not np.array_equal(frames[0][18:32], frames[1][18:32])
+        assert any(np.array_equal(f[outside], b[outside]) for b in synth.bank)
+        assert np.all(np.abs(f[20:30, 200:240] * 1e-4 - 0.55) < 0.005)
+        # the moving part's shadow on the wall (d_near - d_far wide), inside the window
+        band = int(FX * 0.055 * (1 / 0.55 - 1 / 1.0))
+        assert (f[20:30, 200 - band + 1:200] == 0).all()
+        assert (f[20:30, c0:200 - band - 1] > 0).all()
+    assert not np.array_equal(frames[0][v0:v1, c0:c1], frames[1][v0:v1, c0:c1])
+    # no moving part: the frame is a bank frame
+    assert any(np.array_equal(synth.frame(static, cos, (0, 0, 0, 0),
+                                          np.random.default_rng(0)), b) for b in synth.bank)

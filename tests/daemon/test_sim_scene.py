@@ -107,14 +107,18 @@ def test_roi_renderer_agrees_with_brute_force(cube_scene: RigScene, yaw: int,
     assert np.mean(~same) < 1e-4  # at most a few triangle-edge ties
 
 
-def test_rows_outside_dynamic_rows_are_static(cube_scene: RigScene) -> None:
-    r = cube_scene.render(1000, 2500)
+@pytest.mark.parametrize(("yaw", "pitch"), [(1000, 2500), (2048, 3072), (3000, 1024)])
+def test_outside_the_dynamic_box_the_render_is_static(cube_scene: RigScene, yaw: int,
+                                                       pitch: int) -> None:
+    r = cube_scene.render(yaw, pitch)
     static = cube_scene.static_render()
-    r0, r1 = r.dynamic_rows
-    assert 0 < r0 < r1 < INTR.height
-    np.testing.assert_array_equal(r.depth_m[:r0], static.depth_m[:r0])
-    np.testing.assert_array_equal(r.depth_m[r1:], static.depth_m[r1:])
-    assert (r.part[r0:r1] == Part.OBJECT).any() and (r.part[r0:r1] == Part.ARM).any()
+    v0, v1, u0, u1 = r.dynamic_box
+    assert 0 < v0 < v1 < INTR.height and 0 < u0 < u1 < INTR.width
+    outside = np.ones(r.depth_m.shape, dtype=bool)
+    outside[v0:v1, u0:u1] = False
+    np.testing.assert_array_equal(r.depth_m[outside], static.depth_m[outside])
+    box = r.part[v0:v1, u0:u1]
+    assert (box == Part.OBJECT).any() and (box == Part.ARM).any()
 
 
 def test_rod_is_seen_above_the_object_at_neutral_pitch(cube_scene: RigScene) -> None:
