@@ -31,7 +31,7 @@ def load_tables(path: Path) -> dict[str, ObjectTable]:
         raise DataError(f"table file {path} does not exist")
     if path.suffix == NPZ_SUFFIX:
         return load_tables_npz(path)
-    from trainer.hashtable import load_tables as load_db  # type: ignore[import-not-found, unused-ignore]
+    from trainer.hashtable import load_tables as load_db
 
     tables: dict[str, ObjectTable] = load_db(path)
     return tables
@@ -42,7 +42,7 @@ def table_voxel_size_m(path: Path) -> float | None:
     filter, or a synthetic ``.npz`` table). Prediction applies the same filter."""
     if path.suffix == NPZ_SUFFIX:
         return None
-    from trainer.hashtable import HashDB  # type: ignore[import-not-found, unused-ignore]
+    from trainer.hashtable import HashDB
 
     with HashDB.open(path, readonly=True) as db:
         settings = db.settings()

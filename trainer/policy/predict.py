@@ -48,7 +48,7 @@ Frame = Literal["camera", "object"]
 
 
 def _default_betti_fn(points_m: NDArray[np.float64], radii_m: tuple[float, ...]) -> BettiLike:
-    from trainer.topology import compute_betti  # type: ignore[import-not-found, unused-ignore]
+    from trainer.topology import compute_betti
 
     result: BettiLike = compute_betti(points_m, radii_m)
     return result
