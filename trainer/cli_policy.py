@@ -230,11 +230,12 @@ def eval_cmd(model: Path, as_json: bool, quiet: bool, **kw: Any) -> None:
     if as_json:
         click.echo(report.to_json())
         return
+    width = max((len(m.method) for s in report.splits for m in s.methods), default=10)
     for s in report.splits:
         click.echo(f"{s.name} ({s.n_states} states of {', '.join(s.objects)}):")
         for m in s.methods:
             click.echo(
-                f"  {m.method:<34} reward {m.mean_reward:9.3f}  regret {m.regret:8.3f}  "
+                f"  {m.method:<{width}} reward {m.mean_reward:9.3f}  regret {m.regret:8.3f}  "
                 f"score {fmt(m.normalised_score):>6}  top-1 {m.top1_hit_rate:.2f}  "
                 f"top-{m.top_k} {m.topk_hit_rate:.2f}  angle {m.angular_difference_mean_deg:5.1f}"
                 f" +- {m.angular_difference_std_deg:4.1f}"
