@@ -106,8 +106,9 @@ def _train_options(f: Callable[..., Any]) -> Callable[..., Any]:
         click.option("--checkpoint-every", type=int, default=None,
                      help="Save the checkpoint every N cycles [25]."),
         click.option("--resume", is_flag=True,
-                     help="Continue the run saved in --out (its configuration; --cycles "
-                          "may extend it)."),
+                     help="Continue the run saved in --out with its configuration; "
+                          "--cycles may extend it (online mode: the epsilon schedule then "
+                          "spans the new total)."),
         click.option("--overwrite", is_flag=True, help="Replace an existing --out."),
         click.option("-q", "--quiet", is_flag=True, help="No progress bar."),
     ]
