@@ -108,18 +108,18 @@ def test_empty_buckets_reported_and_masked_never_filled() -> None:
 def test_uniform_poses_fill_the_default_grid() -> None:
     g = ActionGrid()
     rng = np.random.default_rng(1)
-    yaw = rng.integers(0, 4096, 5000)
-    pitch = rng.integers(1024, 3073, 5000)
+    yaw = rng.integers(0, 4096, 3000)
+    pitch = rng.integers(1024, 3073, 3000)
     sel = select_representatives(g, yaw, pitch, views_per_bucket=2)
     assert sel.coverage.n_filled == 200
+    buckets = [g.bucket_of(int(y), int(p)) for y, p in zip(yaw, pitch, strict=True)]
+    dist = [
+        distance_to_centre_rad(g, b, int(y), int(p)) if b is not None else np.inf
+        for b, y, p in zip(buckets, yaw, pitch, strict=True)
+    ]
     for a in sel.actions:
-        for pos in sel.members[a]:
-            assert g.bucket_of(int(yaw[pos]), int(pitch[pos])) == a
+        assert all(buckets[pos] == a for pos in sel.members[a])
         # the representative beats every other member of its bucket
-        d_rep = sel.distances_rad[a][0]
-        others = [
-            distance_to_centre_rad(g, a, int(yaw[i]), int(pitch[i]))
-            for i in range(len(yaw))
-            if g.bucket_of(int(yaw[i]), int(pitch[i])) == a
-        ]
-        assert d_rep == pytest.approx(min(others))
+        others = [d for d, b in zip(dist, buckets, strict=True) if b == a]
+        assert sel.distances_rad[a][0] == pytest.approx(min(others))
+        assert len(sel.members[a]) == min(2, len(others))

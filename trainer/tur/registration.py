@@ -1,9 +1,11 @@
 """TUR, step 2: ICP refinement of one view against a target, with an acceptance check.
 
-open3d's legacy point-to-plane ICP (``o3d.pipelines.registration.registration_icp``;
-about 26 ms for 20k points here, the tensor API is ~30x slower on this CPU). Normals are
-estimated once per view (:func:`prepare`) and carried along by rigid transforms, so a
-view can be a source and a target many times for the price of one normal estimation.
+open3d's legacy point-to-plane ICP (``o3d.pipelines.registration.registration_icp``; the
+tensor API is ~30x slower on this CPU) with a Tukey robust kernel, on *registration
+clouds*: each view voxel-downsampled to ``icp_voxel_m`` with normals estimated once
+(:func:`prepare`) and carried along by rigid transforms, so a view can be a source and a
+target many times for the price of one normal estimation. The registered transform is
+then applied to the full view.
 
 A registration is *accepted* only when all checks pass, else it is rejected with a
 reason and the caller falls back to the kinematic transform:
@@ -15,6 +17,10 @@ reason and the caller falls back to the kinematic transform:
 * the correction (the ICP result relative to the initial guess) is within
   ``max_correction_deg`` and ``max_correction_m``: the kinematics are good to a few
   degrees / millimetres, a larger jump means ICP locked onto the wrong structure.
+
+An accepted outcome carries the 6x6 information matrix of the alignment (for the pose
+graph), computed from the check's correspondences (as open3d's
+``get_information_matrix_from_point_clouds``, without a second KD-tree).
 """
 
 from __future__ import annotations

@@ -3,15 +3,14 @@
 The union is the concatenation of registered object-frame clouds. Two optional filters:
 
 * a voxel filter (``voxel_size_m``): points are replaced by the centroid of each voxel
-  of a grid anchored at the object-frame origin (so the grid does not depend on the
-  cloud, and filtering each view then concatenating is the same grid as filtering the
-  union). A point moves by less than the voxel diagonal ``sqrt(3) * v``, so every
-  pairwise distance changes by less than ``2 * sqrt(3) * v``: the Vietoris-Rips complex at
-  radius r of the filtered cloud is sandwiched between the raw complexes at
-  ``r -+ 2 sqrt(3) v``. Betti numbers at r = 2..4 mm are only safe for a voxel well
-  below 1 mm; the default (0.5 mm, below the D415's 0.57 mm pixel spacing at 0.58 m)
-  mostly merges the duplicate points of overlapping views. The measured effect is in
-  ``bench/tur_bench.py --betti`` (figures in the trainer README section).
+  of a grid anchored at the object-frame origin (the grid does not depend on the cloud).
+  The view store filters each view, so a union of stored views is their concatenation
+  (points of overlapping views are not merged). A point moves by less than the voxel
+  diagonal ``sqrt(3) * v``, so every pairwise distance changes by less than
+  ``2 * sqrt(3) * v``: only features whose scale lies that close to a radius can change.
+  Default 0.5 mm: measured (``bench/tur_bench.py --betti``, table in
+  ``trainer/tur/README.md``) to leave beta0/beta1 at 2, 3, 4 mm of a single view
+  unchanged; from 1 mm on beta1 at 2 mm drifts, at 2 mm the complex falls apart.
 * statistical outlier removal (off by default: it erodes thin structures and the
   topology is what is measured): drop points whose mean distance to their
   ``outlier_neighbours`` nearest neighbours exceeds the global mean by
