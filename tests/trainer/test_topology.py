@@ -14,7 +14,15 @@ from trainer.topology import (
     compute_beta0,
     compute_betti,
 )
-from trainer.topology.edges import build_edges, candidate_pairs, edge_lengths, edge_levels
+from trainer.topology.edges import (
+    EdgeSet,
+    build_edges,
+    build_edges_kdtree,
+    candidate_pairs,
+    edge_lengths,
+    edge_levels,
+)
+from trainer.topology.grid import cell_coordinates
 from trainer.topology.reference import ripser_betti
 
 
@@ -93,19 +101,25 @@ def test_bad_radii_are_refused(radii: tuple[float, ...]) -> None:
         compute_betti(np.zeros((3, 3)), radii)
 
 
+def _edge_triples(e: EdgeSet) -> set[tuple[int, int, int]]:
+    """(lower, higher, level) of every edge, in the input point numbering."""
+    n = e.n_points
+    out = set()
+    for lv in range(len(e.radii_m)):
+        for k in range(int(e.starts[lv * n]), int(e.starts[(lv + 1) * n])):
+            a, b = int(e.order[e.lo[k]]), int(e.order[e.hi[k]])
+            out.add((min(a, b), max(a, b), lv))
+    return out
+
+
 def test_kernel_levels_equal_the_numpy_definition() -> None:
-    """The compiled bucketing assigns every pair the level of :func:`edge_lengths`, bit for
-    bit, including lengths that equal a radius exactly."""
+    """The compiled grid enumeration finds every pair and assigns it the level of
+    :func:`edge_lengths`, bit for bit, including lengths that equal a radius exactly."""
     rng = np.random.default_rng(3)
     r = (0.002, 0.003, 0.004)
     grid = np.array([[i, j, 0] for i in range(6) for j in range(6)], dtype=float) * 0.001
     pts = np.concatenate([rng.uniform(0, 0.01, (400, 3)), grid, grid[:5] + np.array([0.002, 0, 0])])
-    e = build_edges(pts, r)
-    n = pts.shape[0]
-    got = set()
-    for lv in range(3):
-        for k in range(int(e.starts[lv * n]), int(e.starts[(lv + 1) * n])):
-            got.add((int(e.lo[k]), int(e.hi[k]), lv))
+    got = _edge_triples(build_edges(pts, r))
     pairs = candidate_pairs(pts, r[-1])
     levels = edge_levels(edge_lengths(pts, pairs[:, 0], pairs[:, 1]), r)
     want = {
@@ -113,6 +127,21 @@ def test_kernel_levels_equal_the_numpy_definition() -> None:
     }
     assert got == want
     assert any(v == 0 for *_, v in want)
+    assert _edge_triples(build_edges_kdtree(pts, r)) == want
+
+
+def test_wide_clouds_fall_back_to_the_kdtree() -> None:
+    """A cloud spanning more than 2**21 cells per axis uses KD-tree pairs: same result."""
+    rng = np.random.default_rng(4)
+    cluster = rng.uniform(0, 0.01, (300, 3))
+    pts = np.concatenate([cluster, cluster[:50] + np.array([1e4, 0.0, 0.0])])
+    assert cell_coordinates(pts, 0.004) is None  # too wide for the grid
+    b = compute_betti(pts)
+    assert b == ripser_betti(pts)
+    # two far-apart parts: a disjoint union, the Betti numbers add up
+    near, far = compute_betti(cluster), compute_betti(cluster[:50])
+    assert b.beta0 == tuple(x + y for x, y in zip(near.beta0, far.beta0, strict=True))
+    assert b.beta1 == tuple(x + y for x, y in zip(near.beta1, far.beta1, strict=True))
 
 
 def test_invariant_under_permutation_translation_and_dtype() -> None:

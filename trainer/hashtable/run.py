@@ -10,6 +10,7 @@ the next run picks up where it stopped.
 from __future__ import annotations
 
 import logging
+import random
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -41,6 +42,7 @@ class HashConfig:
     commit_interval_s: float = 10.0
     replace_stale: bool = False  # drop an object's entries computed from other views
     max_entries: int | None = None  # compute at most this many this run (partial runs)
+    sample_seed: int | None = None  # with max_entries: a seeded uniform sample of the missing
     progress: bool = True
 
     def __post_init__(self) -> None:
@@ -189,6 +191,9 @@ def run(cfg: HashConfig, executor: Executor | None = None) -> HashSummary:
             acts = rec.actions
             wanted = [(a, b) for i, a in enumerate(acts) for b in acts[i:]]
             missing = [p for p in wanted if p not in have]
+            if cfg.sample_seed is not None:
+                rng = random.Random(cfg.sample_seed)
+                rng.shuffle(missing)
             plans.append(_Plan(rec, missing, len(wanted), len(wanted) - len(missing), replaced))
 
         budget = cfg.max_entries

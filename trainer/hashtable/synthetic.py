@@ -12,6 +12,7 @@ import hashlib
 import json
 from dataclasses import asdict, dataclass, field
 from functools import lru_cache
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -35,7 +36,7 @@ class SyntheticObjectViews:
     content_key: str
     grid: ActionGrid
     clouds: dict[int, NDArray[np.float32]]
-    config: SyntheticViewConfig = field(default_factory=SyntheticViewConfig)
+    config: SyntheticViewConfig | ArrayViewConfig = field(default_factory=SyntheticViewConfig)
 
 
 @dataclass(frozen=True)
@@ -102,3 +103,78 @@ class _OpenSynthetic:
 
     def views(self, object_name: str) -> SyntheticObjectViews:
         return self._spec.object_views(object_name)
+
+
+@dataclass(frozen=True)
+class ArrayViewConfig:
+    voxel_size_m: float | None
+    registration_mode: str
+
+
+@dataclass(frozen=True)
+class ArraySource:
+    """Views saved with :func:`save_array_views`: one .npz per object (a lightweight
+    stand-in for the view store in benchmarks; workers load the file themselves)."""
+
+    paths: tuple[Path, ...]
+
+    @property
+    def key(self) -> str:
+        return "arrays:" + ",".join(str(Path(p).resolve()) for p in self.paths)
+
+    def describe(self) -> str:
+        return f"array views {', '.join(str(p) for p in self.paths)}"
+
+    def open(self) -> ViewSource:
+        return _OpenArrays(self)
+
+
+class _OpenArrays:
+    def __init__(self, spec: ArraySource) -> None:
+        self._files = {Path(p).name.split(".")[0]: Path(p) for p in spec.paths}
+
+    @property
+    def objects(self) -> list[str]:
+        return sorted(self._files)
+
+    def views(self, object_name: str) -> SyntheticObjectViews:
+        path = self._files.get(object_name)
+        if path is None:
+            raise DataError(f"no array views of {object_name!r} (have {self.objects})")
+        with np.load(path, allow_pickle=False) as z:
+            meta = json.loads(str(z["meta"]))
+            offsets = z["offsets"]
+            points = z["points"]
+            actions = z["actions"]
+        clouds = {
+            int(a): points[offsets[k] : offsets[k + 1]] for k, a in enumerate(actions)
+        }
+        grid = ActionGrid(int(meta["n_yaw"]), int(meta["n_pitch"]))
+        cfg = ArrayViewConfig(meta["voxel_size_m"], str(meta["registration_mode"]))
+        return SyntheticObjectViews(object_name, str(meta["content_key"]), grid, clouds, cfg)
+
+
+def save_array_views(
+    path: Path,
+    grid: ActionGrid,
+    clouds: dict[int, NDArray[np.float32]],
+    voxel_size_m: float | None,
+    registration_mode: str,
+) -> Path:
+    """Write one object's views (``path`` named ``<object>.npz``) for :class:`ArraySource`."""
+    actions = np.array(sorted(clouds), dtype=np.int32)
+    parts = [np.asarray(clouds[int(a)], dtype=np.float32) for a in actions]
+    offsets = np.zeros(len(parts) + 1, dtype=np.int64)
+    offsets[1:] = np.cumsum([len(p) for p in parts])
+    points = np.concatenate(parts) if parts else np.zeros((0, 3), np.float32)
+    digest = hashlib.sha256(points.tobytes() + actions.tobytes()).hexdigest()
+    meta = {
+        "n_yaw": grid.n_yaw,
+        "n_pitch": grid.n_pitch,
+        "voxel_size_m": voxel_size_m,
+        "registration_mode": registration_mode,
+        "content_key": digest,
+    }
+    np.savez(path, meta=np.array(json.dumps(meta)), points=points, offsets=offsets,
+             actions=actions)
+    return path

@@ -20,6 +20,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 
 from trainer.errors import ConfigError, DataError
+from trainer.topology.grid import cell_coordinates, grid_edges, morton_keys
 
 DEFAULT_RADII_M: tuple[float, ...] = (0.002, 0.003, 0.004)
 
@@ -103,18 +104,9 @@ def morton_order(points: NDArray[np.float64], cell_m: float) -> NDArray[np.intp]
     """
     if points.shape[0] == 0:
         return np.empty(0, dtype=np.intp)
-    q = np.floor((points - points.min(axis=0)) / cell_m).astype(np.uint64)
-    q = np.minimum(q, np.uint64(2**21 - 1))
-    key = np.zeros(points.shape[0], dtype=np.uint64)
-    for axis in range(3):
-        v = q[:, axis]
-        v = (v | (v << np.uint64(32))) & np.uint64(0x1F00000000FFFF)
-        v = (v | (v << np.uint64(16))) & np.uint64(0x1F0000FF0000FF)
-        v = (v | (v << np.uint64(8))) & np.uint64(0x100F00F00F00F00F)
-        v = (v | (v << np.uint64(4))) & np.uint64(0x10C30C30C30C30C3)
-        v = (v | (v << np.uint64(2))) & np.uint64(0x1249249249249249)
-        key |= v << np.uint64(axis)
-    return np.asarray(np.argsort(key, kind="stable"))
+    q = np.floor((points - points.min(axis=0)) / cell_m)
+    q = np.minimum(q, 2**21 - 1).astype(np.int64)
+    return np.asarray(np.argsort(morton_keys(q), kind="stable"))
 
 
 @dataclass(frozen=True)
@@ -131,6 +123,7 @@ class EdgeSet:
     lo: NDArray[np.int32]
     hi: NDArray[np.int32]
     starts: NDArray[np.int64]
+    order: NDArray[np.intp]  # point k of the edge set is input point order[k]
 
     @property
     def n_edges(self) -> int:
@@ -208,7 +201,27 @@ def _bucket_edges(  # noqa: PLR0917 (compiled kernel, positional arguments)
 
 
 def build_edges(points: NDArray[np.float64], radii_m: tuple[float, ...]) -> EdgeSet:
-    """All edges of ``points`` (already checked, float64) up to the largest radius."""
+    """All edges of ``points`` (already checked, float64) up to the largest radius.
+
+    The points are renumbered along a Z-order curve (``EdgeSet.order``); pairs come from
+    a uniform grid (:mod:`trainer.topology.grid`), or from a KD-tree when the cloud spans
+    too many cells for it.
+    """
+    n = int(points.shape[0])
+    q = cell_coordinates(points, radii_m[-1]) if n else None
+    if q is not None:
+        order, lo, hi, starts = grid_edges(points, q, radii_m)
+        return EdgeSet(n_points=n, radii_m=radii_m, lo=lo, hi=hi, starts=starts, order=order)
+    order = morton_order(points, radii_m[-1])
+    return build_edges_kdtree(points[order], radii_m, order=order)
+
+
+def build_edges_kdtree(
+    points: NDArray[np.float64],
+    radii_m: tuple[float, ...],
+    order: NDArray[np.intp] | None = None,
+) -> EdgeSet:
+    """The same edge set from KD-tree candidate pairs (fallback, and a cross-check)."""
     n = int(points.shape[0])
     pairs = candidate_pairs(points, radii_m[-1])
     if pairs.shape[0] > _MAX_EDGES:
@@ -224,4 +237,5 @@ def build_edges(points: NDArray[np.float64], radii_m: tuple[float, ...]) -> Edge
         np.asarray(radii_m, dtype=np.float64),
         n,
     )
-    return EdgeSet(n_points=n, radii_m=radii_m, lo=lo, hi=hi, starts=starts)
+    perm = np.arange(n, dtype=np.intp) if order is None else order
+    return EdgeSet(n_points=n, radii_m=radii_m, lo=lo, hi=hi, starts=starts, order=perm)

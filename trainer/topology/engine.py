@@ -19,10 +19,11 @@ organised so that almost every step is a union-find operation:
 
 Which rows must be looked at: a triangle all of whose edges are in the zero class is a
 sum of rows already used, so it can be skipped. Phase A walks the vertices along a
-Z-order curve and, for each new edge, looks for one triangle of its lower star that
-kills it (usually the first one tried); phase B then visits every triangle that still
-has an edge outside the zero class, once. The radii are nested, so the state carries
-from one radius to the next: only the new edges and triangles are added.
+Z-order curve and, for each new edge, tries the triangles of its lower star until one
+kills or merges it (usually the first one tried); phase B then visits, once, every
+triangle that still has an edge outside the zero class, grouped by lower vertex. The
+radii are nested, so the state carries from one radius to the next: only the new edges
+and triangles are added (a triangle of an earlier radius was used or was all zero then).
 
 The result is independent of the processing order; only the speed depends on it. The
 reference (:mod:`trainer.topology.reference`) checks it against ripser.py.
@@ -42,14 +43,13 @@ from trainer.topology.edges import (
     as_points,
     build_edges,
     check_radii,
-    morton_order,
 )
 from trainer.topology.gf2 import gf2_rank_rows3
 from trainer.topology.result import BettiNumbers
 from trainer.topology.union_find import components_per_level, find
 
 # Phase A retries an edge's lower star at most this often before leaving it to phase B.
-_PHASE_A_ROUNDS = 3
+_PHASE_A_ROUNDS = 1
 
 
 @numba.njit(cache=True, inline="always")
@@ -132,12 +132,16 @@ def _betti_kernel(  # noqa: PLR0917 (compiled kernel, positional arguments)
     left = np.empty((1024, 3), np.int32)
     n_left = 0
     pend = np.empty(max(n, 1), np.int32)
+    bl = np.empty(max(n_edges, 1), np.int32)
+    bsorted = np.empty(max(n_edges, 1), np.int32)
+    gcount = np.zeros(n + 1, np.int64)
     beta0 = np.empty(n_levels, np.int64)
     beta1 = np.empty(n_levels, np.int64)
 
     for i in range(n_levels):
         base = i * n
         e_end = starts[base + n]
+        first_new = starts[base]
         # spanning forest: the first edge joining two components is zero in H1
         for e in range(starts[base], e_end):
             ra = find(vpar, lo[e])
@@ -175,8 +179,8 @@ def _betti_kernel(  # noqa: PLR0917 (compiled kernel, positional arguments)
                             w = lo[f]
                             if stamp[w] != cur:
                                 continue
-                            _apply_row(cls, e, f, meid[w], zero)
-                            if find(cls, e) == zero:
+                            kk, _x, _y, _z = _apply_row(cls, e, f, meid[w], zero)
+                            if kk in {1, 2}:  # progress: the rest is left to phase B
                                 done = True
                                 break
                         j += 1
@@ -188,11 +192,28 @@ def _betti_kernel(  # noqa: PLR0917 (compiled kernel, positional arguments)
                 npend = m
 
         # phase B: every triangle with an edge outside the zero class, once
+        nb = 0
         for e in range(e_end):
-            if find(cls, e) == zero:
-                continue
-            a = lo[e]
-            b = hi[e]
+            if find(cls, e) != zero:
+                bl[nb] = e
+                nb += 1
+        # group by lower vertex (counting sort)
+        for k in range(n + 1):
+            gcount[k] = 0
+        for k in range(nb):
+            gcount[lo[bl[k]] + 1] += 1
+        for k in range(n):
+            gcount[k + 1] += gcount[k]
+        for k in range(nb):
+            a = lo[bl[k]]
+            bsorted[gcount[a]] = bl[k]
+            gcount[a] += 1
+        k0 = 0
+        while k0 < nb:
+            a = lo[bsorted[k0]]
+            k1 = k0
+            while k1 < nb and lo[bsorted[k1]] == a:
+                k1 += 1
             cur += 1
             for j in range(i + 1):
                 for f in range(starts[j * n + a], starts[j * n + a + 1]):
@@ -202,40 +223,46 @@ def _betti_kernel(  # noqa: PLR0917 (compiled kernel, positional arguments)
                     f = ueid[p]
                     stamp[hi[f]] = cur
                     meid[hi[f]] = f
-            complete = True
-            j = 0
-            while complete and j <= i:
-                for side in range(2):
-                    lo_p = starts[j * n + b] if side == 0 else ustarts[j * n + b]
-                    hi_p = starts[j * n + b + 1] if side == 0 else ustarts[j * n + b + 1]
-                    for p in range(lo_p, hi_p):
-                        f2 = p if side == 0 else ueid[p]
-                        w = lo[f2] if side == 0 else hi[f2]
-                        if stamp[w] != cur:
-                            continue
-                        f1 = meid[w]
-                        if (f1 < e and handled[f1] == i) or (f2 < e and handled[f2] == i):
-                            continue  # visited from an earlier edge
-                        k, x, y, z = _apply_row(cls, e, f1, f2, zero)
-                        if k == 3:
-                            if n_left == left.shape[0]:
-                                grown = np.empty((2 * n_left, 3), np.int32)
-                                grown[:n_left] = left
-                                left = grown
-                            left[n_left, 0] = x
-                            left[n_left, 1] = y
-                            left[n_left, 2] = z
-                            n_left += 1
-                        elif find(cls, e) == zero:
-                            # its other triangles are left to their other edges (sound:
-                            # a triangle none visits has all three edges in the zero class)
-                            complete = False
+            for kk in range(k0, k1):
+                e = bsorted[kk]
+                if find(cls, e) == zero:
+                    continue
+                b = hi[e]
+                complete = True
+                j = 0
+                while complete and j <= i:
+                    for side in range(2):
+                        lo_p = starts[j * n + b] if side == 0 else ustarts[j * n + b]
+                        hi_p = starts[j * n + b + 1] if side == 0 else ustarts[j * n + b + 1]
+                        for p in range(lo_p, hi_p):
+                            f2 = p if side == 0 else ueid[p]
+                            w = lo[f2] if side == 0 else hi[f2]
+                            if stamp[w] != cur:
+                                continue
+                            f1 = meid[w]
+                            if e < first_new and f1 < first_new and f2 < first_new:
+                                continue
+                            if handled[f1] == i or handled[f2] == i:
+                                continue  # visited from another edge already
+                            k, x, y, z = _apply_row(cls, e, f1, f2, zero)
+                            if k == 3:
+                                if n_left == left.shape[0]:
+                                    grown = np.empty((2 * n_left, 3), np.int32)
+                                    grown[:n_left] = left
+                                    left = grown
+                                left[n_left, 0] = x
+                                left[n_left, 1] = y
+                                left[n_left, 2] = z
+                                n_left += 1
+                            elif find(cls, e) == zero:
+                                complete = False
+                                break
+                        if not complete:
                             break
-                    if not complete:
-                        break
-                j += 1
-            if complete:
-                handled[e] = i
+                    j += 1
+                if complete:
+                    handled[e] = i
+            k0 = k1
 
         # re-reduce the rows of three classes until nothing changes
         changed = True
@@ -284,7 +311,6 @@ def compute_betti(
     if n == 0:
         zeros = tuple(0 for _ in radii)
         return BettiNumbers(radii_m=radii, beta0=zeros, beta1=zeros, n_points=0)
-    pts = pts[morton_order(pts, radii[-1])]
     edges = build_edges(pts, radii)
     b0, b1 = _betti_kernel(n, edges.lo, edges.hi, edges.starts, len(radii), _PHASE_A_ROUNDS)
     return BettiNumbers(
