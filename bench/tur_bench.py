@@ -218,12 +218,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     raw_a = scene.render(ya, pa, rng)
     E = pose_error(ERROR_DEG, ERROR_M, rng)
     raw_b = scene.render(yb, pb, rng, E)
+    axis = scene.rig.rig.yaw.rotation_axis
     obj_a = to_object_frame(raw_a, scene.rig.rig, ya, pa)
     obj_b = to_object_frame(raw_b, scene.rig.rig, yb, pb)
     t_prep, target = timed(
-        lambda: prepare(obj_a, reg, camera_position_object_m(scene.rig.rig, ya, pa)), reps
+        lambda: prepare(obj_a, reg, camera_position_object_m(scene.rig.rig, ya, pa), axis), reps
     )
-    source = prepare(obj_b, reg, camera_position_object_m(scene.rig.rig, yb, pb))
+    source = prepare(obj_b, reg, camera_position_object_m(scene.rig.rig, yb, pb), axis)
     t_icp, out = timed(lambda: register(source, target, reg), reps)
     resid = out.transformation @ E
     print(

@@ -126,3 +126,23 @@ def test_information_matrix_agrees_with_open3d(block: SyntheticRig) -> None:
     np.testing.assert_allclose(out.information, ref, rtol=1e-3, atol=1e-6 * np.abs(ref).max())
     np.testing.assert_allclose(out.information, out.information.T)
     assert np.all(np.linalg.eigvalsh(out.information) > 0)
+
+
+def test_points_on_the_yaw_axis_are_left_out_of_the_registration_cloud() -> None:
+    from trainer.tur.registration import axis_mask
+
+    rng = np.random.default_rng(10)
+    body = rng.uniform(-0.05, 0.05, (2000, 3))
+    rod = np.c_[rng.normal(0, 0.001, 300), rng.uniform(-0.1, -0.05, 300), rng.normal(0, 0.001, 300)]
+    pts = np.concatenate([body, rod])
+    keep = axis_mask(pts, "y", 0.005)
+    assert not keep[2000:].any()  # the whole rod
+    near = np.hypot(body[:, 0], body[:, 2]) <= 0.005
+    np.testing.assert_array_equal(keep[:2000], ~near)
+    no_voxel = RegistrationConfig(icp_voxel_m=None)
+    assert len(prepare(pts, no_voxel, exclude_axis="y")) == int(keep.sum())
+    assert len(prepare(pts, no_voxel)) == len(pts)
+    off = RegistrationConfig(icp_voxel_m=None, exclude_axis_radius_m=None)
+    assert len(prepare(pts, off, exclude_axis="y")) == len(pts)
+    with pytest.raises(ConfigError, match="axis"):
+        axis_mask(pts, "w", 0.005)

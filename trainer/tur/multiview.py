@@ -121,6 +121,16 @@ class ViewInput:
     def camera_position_m(self) -> NDArray[np.float64]:
         return camera_position_object_m(self.rig, self.yaw_ticks, self.pitch_ticks)
 
+    def prepared(self, cfg: RegistrationConfig) -> PreparedCloud:
+        """The view's registration cloud (kinematic object frame; the rod on the
+        recorded yaw axis left out, see ``RegistrationConfig.exclude_axis_radius_m``)."""
+        return prepare(
+            self.object_points(),
+            cfg,
+            self.camera_position_m(),
+            exclude_axis=self.rig.yaw.rotation_axis,
+        )
+
 
 @dataclass(frozen=True)
 class ViewRegistration:
@@ -236,7 +246,7 @@ def _within_bounds(X: NDArray[np.float64], cfg: RegistrationConfig) -> str:
 
 
 def _prepare_all(views: Sequence[ViewInput], cfg: RegistrationConfig) -> list[PreparedCloud]:
-    return [prepare(v.object_points(), cfg, v.camera_position_m()) for v in views]
+    return [v.prepared(cfg) for v in views]
 
 
 def _merge(
@@ -356,7 +366,7 @@ def _pairwise(
     target: PreparedCloud | None = None
     with _progress(max(n - 1, 0), "pairwise ICP", progress) as bar:
         for i, v in enumerate(views):
-            prepared = prepare(v.object_points(), reg_cfg, v.camera_position_m())
+            prepared = v.prepared(reg_cfg)
             if target is not None:
                 out = register(prepared, target, reg_cfg)
                 outcomes[i].append(out)
@@ -542,10 +552,8 @@ def register_to_anchor(
 ) -> ViewRegistration:
     """Register an extra view of a bucket onto that bucket's registered representative
     (starting from the representative's correction: nearby poses have similar errors)."""
-    src = prepare(view.object_points(), reg_cfg, view.camera_position_m())
-    tgt = prepare(anchor.object_points(), reg_cfg, anchor.camera_position_m()).transformed(
-        anchor_reg.correction
-    )
+    src = view.prepared(reg_cfg)
+    tgt = anchor.prepared(reg_cfg).transformed(anchor_reg.correction)
     out = register(src, tgt, reg_cfg, init=anchor_reg.correction)
     X = out.transformation if out.accepted else np.eye(4)
     reason = out.reason if not out.accepted else _within_bounds(X, reg_cfg)

@@ -47,6 +47,9 @@ class RegistrationConfig:
     normal_max_nn: int = 30
     robust_kernel_m: float | None = 0.002  # Tukey loss scale (None: plain least squares)
     icp_voxel_m: float | None = 0.0015  # registration clouds are voxel-downsampled to this
+    # left out of registration clouds: points this close to the yaw axis (the rod the
+    # object hangs from sits there and does not follow the object's bending); None: keep
+    exclude_axis_radius_m: float | None = 0.005
     check_distance_m: float = 0.002
     min_fitness: float = 0.3
     max_rmse_m: float = 0.003
@@ -70,6 +73,11 @@ class RegistrationConfig:
             )
         if not 0 <= self.min_fitness <= 1:
             raise ConfigError(f"registration.min_fitness must be in [0, 1], got {self.min_fitness}")
+        if self.exclude_axis_radius_m is not None and not self.exclude_axis_radius_m > 0:
+            raise ConfigError(
+                "registration.exclude_axis_radius_m must be > 0 or None, got "
+                f"{self.exclude_axis_radius_m}"
+            )
         if self.icp_voxel_m is not None and not self.icp_voxel_m > 0:
             raise ConfigError(
                 f"registration.icp_voxel_m must be > 0 or None, got {self.icp_voxel_m}"
@@ -143,15 +151,33 @@ def estimate_normals(
         pcd.orient_normals_towards_camera_location(np.asarray(viewpoint_m, dtype=np.float64))
 
 
+AXES = {"x": 0, "y": 1, "z": 2}
+
+
+def axis_mask(points: NDArray[np.floating[Any]], axis: str, radius_m: float) -> NDArray[np.bool_]:
+    """True for points farther than ``radius_m`` from the coordinate axis ``axis``
+    (through the origin)."""
+    if axis not in AXES:
+        raise ConfigError(f"axis must be one of x, y, z, got {axis!r}")
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    others = [i for i in range(3) if i != AXES[axis]]
+    return np.asarray(np.hypot(pts[:, others[0]], pts[:, others[1]]) > radius_m)
+
+
 def prepare(
     points: NDArray[np.floating[Any]],
     cfg: RegistrationConfig,
     viewpoint_m: NDArray[np.float64] | None = None,
+    exclude_axis: str | None = None,
 ) -> PreparedCloud:
-    """Wrap a cloud for registration: voxel-downsampled to ``icp_voxel_m`` (if set), normals
-    estimated once (oriented towards ``viewpoint_m``, e.g. the camera position in the same
-    frame, when given)."""
-    pcd = to_o3d(points)
+    """The registration cloud of a view (object frame): points near ``exclude_axis``
+    dropped (when ``cfg.exclude_axis_radius_m`` is set), voxel-downsampled to
+    ``icp_voxel_m`` (if set), normals estimated once (oriented towards ``viewpoint_m``,
+    e.g. the camera position in the same frame, when given)."""
+    pts = np.asarray(points)
+    if exclude_axis is not None and cfg.exclude_axis_radius_m is not None and len(pts):
+        pts = pts[axis_mask(pts, exclude_axis, cfg.exclude_axis_radius_m)]
+    pcd = to_o3d(pts)
     if cfg.icp_voxel_m is not None and len(pcd.points):
         pcd = pcd.voxel_down_sample(cfg.icp_voxel_m)
     if len(pcd.points):
