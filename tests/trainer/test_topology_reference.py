@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from trainer.topology import compute_betti
+from trainer.topology.engine import compute_betti_per_radius
 from trainer.topology.reference import ripser_betti, ripser_betti_raw
 from trainer.topology.synthetic import (
     box_with_holes_mesh,
@@ -43,6 +44,7 @@ def test_engine_equals_ripser(name: str, cloud: np.ndarray) -> None:
     got = compute_betti(cloud)
     ref = ripser_betti(cloud)
     assert got == ref, name
+    assert compute_betti_per_radius(cloud) == got, name  # no state carried across radii
 
 
 def test_raw_ripser_agrees_without_ties() -> None:

@@ -105,6 +105,7 @@ def _betti_kernel(  # noqa: PLR0917 (compiled kernel, positional arguments)
     starts: NDArray[np.int64],
     n_levels: int,
     rounds: int,
+    fresh: bool,
 ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
     n_edges = lo.shape[0]
     zero = n_edges
@@ -141,25 +142,35 @@ def _betti_kernel(  # noqa: PLR0917 (compiled kernel, positional arguments)
     for i in range(n_levels):
         base = i * n
         e_end = starts[base + n]
-        first_new = starts[base]
+        # fresh: this radius from scratch (no classes inherited from the smaller radii)
+        first_level = 0 if fresh else i
+        first_new = starts[first_level * n]
+        if fresh:
+            for v in range(n):
+                vpar[v] = v
+            ncomp = n
+            for e in range(n_edges + 1):
+                cls[e] = e
+            n_left = 0
         # spanning forest: the first edge joining two components is zero in H1
-        for e in range(starts[base], e_end):
-            ra = find(vpar, lo[e])
-            rb = find(vpar, hi[e])
-            if ra != rb:
-                vpar[ra] = rb
-                ncomp -= 1
-                cls[e] = zero
+        for b in range(n):
+            for j in range(first_level, i + 1):
+                for e in range(starts[j * n + b], starts[j * n + b + 1]):
+                    ra = find(vpar, lo[e])
+                    rb = find(vpar, hi[e])
+                    if ra != rb:
+                        vpar[ra] = rb
+                        ncomp -= 1
+                        cls[e] = zero
 
         # phase A: kill each new edge with a triangle of its lower star
         for b in range(n):
-            s = starts[base + b]
-            t = starts[base + b + 1]
             npend = 0
-            for e in range(s, t):
-                if cls[e] != zero:
-                    pend[npend] = e
-                    npend += 1
+            for j in range(first_level, i + 1):
+                for e in range(starts[j * n + b], starts[j * n + b + 1]):
+                    if cls[e] != zero:
+                        pend[npend] = e
+                        npend += 1
             if npend == 0:
                 continue
             cur += 1
@@ -312,7 +323,29 @@ def compute_betti(
         zeros = tuple(0 for _ in radii)
         return BettiNumbers(radii_m=radii, beta0=zeros, beta1=zeros, n_points=0)
     edges = build_edges(pts, radii)
-    b0, b1 = _betti_kernel(n, edges.lo, edges.hi, edges.starts, len(radii), _PHASE_A_ROUNDS)
+    b0, b1 = _betti_kernel(
+        n, edges.lo, edges.hi, edges.starts, len(radii), _PHASE_A_ROUNDS, False
+    )
+    return BettiNumbers(
+        radii_m=radii,
+        beta0=tuple(int(v) for v in b0),
+        beta1=tuple(int(v) for v in b1),
+        n_points=n,
+    )
+
+
+def compute_betti_per_radius(
+    points_m: ArrayLike, radii_m: Sequence[float] = DEFAULT_RADII_M
+) -> BettiNumbers:
+    """The same numbers, each radius computed from scratch (a cross-check of the
+    incremental elimination of :func:`compute_betti`; slower)."""
+    pts, radii = _prepare(points_m, radii_m)
+    n = int(pts.shape[0])
+    if n == 0:
+        zeros = tuple(0 for _ in radii)
+        return BettiNumbers(radii_m=radii, beta0=zeros, beta1=zeros, n_points=0)
+    edges = build_edges(pts, radii)
+    b0, b1 = _betti_kernel(n, edges.lo, edges.hi, edges.starts, len(radii), _PHASE_A_ROUNDS, True)
     return BettiNumbers(
         radii_m=radii,
         beta0=tuple(int(v) for v in b0),
