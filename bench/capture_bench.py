@@ -36,8 +36,8 @@ if str(ROOT) not in sys.path:
 
 from daemon.camera.config import load_camera_config  # noqa: E402
 from daemon.motors.config import load_rig_config  # noqa: E402
-from daemon.rig import Rig, ViewResult, geometry_from_motor_config  # noqa: E402
-from daemon.schedule import Pose, ScheduleKind  # noqa: E402
+from daemon.rig import Rig, geometry_from_motor_config  # noqa: E402
+from daemon.schedule import ScheduleKind  # noqa: E402
 from daemon.session import (  # noqa: E402
     CaptureSession,
     CaptureWriter,
@@ -59,30 +59,12 @@ def rss_mb() -> float:
 
 
 class Probe:
-    """Per-capture timings and memory samples, collected through thin wrappers."""
+    """Write times and memory samples, collected by a thin writer wrapper."""
 
     def __init__(self, rss_every: int) -> None:
         self.rss_every = rss_every
-        self.view_busy_s: list[float] = []  # move + settle + grab of each view
-        self.move_s: list[float] = []
-        self.grab_s: list[float] = []
         self.write_s: list[float] = []
-        self.loop_marks: list[float] = []  # perf_counter at the end of each write
         self.rss: list[tuple[int, float]] = []
-
-
-def instrument(rig: Rig, probe: Probe) -> None:
-    inner_view = rig.view
-
-    def view(goal: Pose) -> ViewResult:
-        res = inner_view(goal)
-        t = res.timing
-        probe.view_busy_s.append(t.move_s + t.settle_s + t.grab_s)
-        probe.move_s.append(t.move_s)
-        probe.grab_s.append(t.grab_s)
-        return res
-
-    rig.view = view  # type: ignore[method-assign]
 
 
 def writer_factory(probe: Probe):  # type: ignore[no-untyped-def]
@@ -96,7 +78,6 @@ def writer_factory(probe: Probe):  # type: ignore[no-untyped-def]
             self.inner.write_capture(capture)
             t1 = time.perf_counter()
             probe.write_s.append(t1 - t0)
-            probe.loop_marks.append(t1)
             self.n += 1
             if self.n % probe.rss_every == 0:
                 probe.rss.append((self.n, rss_mb()))
@@ -123,6 +104,8 @@ def main() -> int:
     ap.add_argument("--sim-speed", type=float, default=1000.0)
     ap.add_argument("--object", default="bunny")
     ap.add_argument("--no-fsync", action="store_true", help="do not fsync every capture")
+    ap.add_argument("--no-pipeline", action="store_true",
+                    help="write each capture before the next move (no writer thread)")
     ap.add_argument("--out", type=Path, default=None, help="recording root (default: tmp)")
     args = ap.parse_args()
     n = args.captures or (200 if args.quick else 2000)
@@ -138,13 +121,13 @@ def main() -> int:
     tmp = tempfile.TemporaryDirectory(prefix="capture-bench-")
     out = args.out or Path(tmp.name)
     print(f"capture bench: {n} captures of {args.object!r} at {width}x{height}, sim speed "
-          f"{args.sim_speed:g}, fsync {'off' if args.no_fsync else 'on'}, out {out}")
+          f"{args.sim_speed:g}, fsync {'off' if args.no_fsync else 'on'}, writes "
+          f"{'inline' if args.no_pipeline else 'pipelined'}, out {out}")
     with SimRig(motors, cam, geometry, args.object, sim_speed=args.sim_speed) as sim:
         rig = Rig(sim.bus, sim.camera_factory(), camera_factory=sim.camera_factory)
-        instrument(rig, probe)
         cfg = SessionConfig(object_name=args.object, out_dir=out, poses=n, seed=1,
                             schedule=ScheduleKind.UNIFORM, fsync=not args.no_fsync,
-                            status_interval_s=1.0)
+                            pipeline_writes=not args.no_pipeline, status_interval_s=1.0)
         session = CaptureSession(cfg, rig, geometry, run_dir=out / "run",
                                  writer_factory=writer_factory(probe))
         t0 = time.perf_counter()
@@ -155,16 +138,15 @@ def main() -> int:
         return 1
 
     tm = result.timing
-    # per-capture overhead: loop period minus the time spent in the rig's move/settle/grab
-    periods = np.diff(np.asarray(probe.loop_marks))
-    busy = np.asarray(probe.view_busy_s[1:len(periods) + 1])
-    overhead = list(periods - busy)
+    overhead = list(tm.samples)  # per capture: loop time not moving, settling, grabbing
     loop_rate = tm.n / tm.total_s
     print(f"  wall time {wall:.1f} s including connect; loop {tm.total_s:.1f} s for {tm.n} "
           f"captures = {loop_rate:.1f} captures/s ({1000 * tm.total_s / tm.n:.1f} ms each)")
+    where = "in the writer thread, overlapping the next view" if not args.no_pipeline else \
+        "part of the overhead"
     print(f"  per capture (mean): move {1000 * tm.per_pose(tm.move_s):.1f} ms, grab/render "
           f"{1000 * tm.per_pose(tm.grab_s):.1f} ms, write {1000 * tm.per_pose(tm.write_s):.1f} "
-          f"ms (of the overhead)")
+          f"ms ({where})")
     mean_ovh = tm.per_pose(tm.overhead_s)
     print(f"  daemon overhead per capture: mean {1000 * mean_ovh:.1f} ms, median "
           f"{1000 * pct(overhead, 50):.1f} ms, p95 {1000 * pct(overhead, 95):.1f} ms, "

@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING
 import click
 
 from daemon.errors import ConfigError, DaemonError
+from recordings.errors import RecordingError
 
 if TYPE_CHECKING:
     from daemon.camera.base import DepthCamera
@@ -203,7 +204,7 @@ def run_cmd(  # noqa: PLR0917 - one parameter per click option
         raise
     except ConfigError as exc:
         raise ConfigClickError(str(exc)) from exc
-    except DaemonError as exc:
+    except (DaemonError, RecordingError) as exc:
         raise click.ClickException(str(exc)) from exc
     sys.exit(result_code)
 

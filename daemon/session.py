@@ -41,13 +41,18 @@ Stopping
 from __future__ import annotations
 
 import contextlib
+import ctypes
+import ctypes.util
+import functools
 import logging
 import os
 import shutil
 import signal
 import sys
 import time
+from collections import deque
 from collections.abc import Callable, Iterator, Mapping
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import FrameType
@@ -101,6 +106,8 @@ class SessionConfig:
     schedule: ScheduleKind = ScheduleKind.UNIFORM
     captures_per_segment: int = 500
     max_consecutive_failures: int = 10
+    pipeline_writes: bool = True  # write capture k while the rig moves to k + 1
+    trim_every: int = 100  # return freed heap memory to the OS every N captures (0: never)
     fsync: bool = True
     compression: str = "zstd"
     status_interval_s: float = 1.0
@@ -377,7 +384,9 @@ class LoopTiming:
     move_s: float = 0.0
     settle_s: float = 0.0
     grab_s: float = 0.0
-    write_s: float = 0.0
+    write_s: float = 0.0  # in the writer thread when writes are pipelined
+    samples: deque[float] = field(default_factory=lambda: deque(maxlen=10_000))
+    """Per-pose overhead (loop time not moving, settling or grabbing), last 10,000."""
 
     @property
     def overhead_s(self) -> float:
@@ -428,6 +437,13 @@ def default_writer_factory(
 
 
 # ------------------------------------------------------------------ the loop
+@dataclass(frozen=True)
+class _PendingWrite:
+    future: Future[float]
+    capture: Capture
+    next_index: int  # first index not complete once this one is
+
+
 @dataclass
 class _Progress:
     done: set[int]
@@ -462,6 +478,9 @@ class CaptureSession:
         self.status_file = status_path(run_dir, cfg.object_name) if run_dir is not None else None
         self._writer_factory = writer_factory
         self._writer: CaptureWriter | None = None
+        self._executor: ThreadPoolExecutor | None = None
+        self._pending: _PendingWrite | None = None
+        self._run_t0 = time.perf_counter()
         self._meta: SessionMeta | None = None
         self._last_status = -float("inf")
         self._last_progress_log = time.monotonic()
@@ -589,66 +608,102 @@ class CaptureSession:
 
     def _loop(self, todo: list[int], pr: _Progress, bar: Any) -> tuple[DaemonState, str]:
         cfg = self.cfg
-        run_t0 = time.perf_counter()
+        self._run_t0 = time.perf_counter()
         for k, index in enumerate(todo):
             if self.stop.stop_requested:
                 return DaemonState.STOPPED, f"stopped by {self.stop.reason}"
             t0 = time.perf_counter()
-            result = self.rig.view(self.schedule.pose(index))
-            if result.aborted or (self.stop.abort_requested and not result.ok):
-                # not a fault of the pose: leave the index incomplete, resume redoes it
+            result = self.rig.view(self.schedule.pose(index))  # overlaps the previous write
+            if result.aborted or self.stop.abort_requested:
+                # abandoned, not a fault of the pose: the index stays incomplete and a
+                # resumed run captures it again
                 return DaemonState.STOPPED, f"aborted by {self.stop.reason}"
             capture = result.to_capture(index, cfg.object_name)
-            t_w = time.perf_counter()
-            with self.stop.critical():
-                self._write(capture)
+            self._drain(pr, bar)  # the previous capture is on disk now
+            self._submit(capture, todo[k + 1] if k + 1 < len(todo) else cfg.poses)
             t1 = time.perf_counter()
-            pr.written += 1
-            pr.done.add(index)
             tm = self.timing
             tm.n += 1
             tm.total_s += t1 - t0
             tm.move_s += result.timing.move_s
             tm.settle_s += result.timing.settle_s
             tm.grab_s += result.timing.grab_s
-            tm.write_s += t1 - t_w
-            if capture.ok:
-                pr.ok += 1
-                pr.consecutive = 0
-                b = self.space.bucket_of(capture.yaw_ticks, capture.pitch_ticks)
-                if b is not None:
-                    pr.counts[b] += 1
-                log.debug("event=capture index=%d status=ok yaw=%d pitch=%d points=%d "
-                          "move_s=%.3f grab_s=%.3f write_s=%.4f", index, capture.yaw_ticks,
-                          capture.pitch_ticks, len(capture.points_m), result.timing.move_s,
-                          result.timing.grab_s, t1 - t_w)
-            else:
-                pr.failed += 1
-                pr.consecutive += 1
+            tm.samples.append(t1 - t0 - result.timing.move_s - result.timing.settle_s
+                              - result.timing.grab_s)
+            self.notifier.watchdog()
+            pr.consecutive = 0 if capture.ok else pr.consecutive + 1
+            if not capture.ok:
                 log.warning("event=capture index=%d status=failed consecutive=%d reason=%r",
                             index, pr.consecutive, capture.failure_reason)
                 self._snap = self._snap.with_(last_error=capture.failure_reason,
                                               last_error_ns=time.time_ns())
-            spp = (time.perf_counter() - run_t0) / pr.written
-            self.notifier.watchdog()
-            self._status(completed=len(pr.done), ok=pr.ok, failed=pr.failed,
-                         consecutive_failures=pr.consecutive,
-                         # every index before todo[k + 1] is complete now
-                         next_index=todo[k + 1] if k + 1 < len(todo) else cfg.poses,
-                         seconds_per_pose=spp,
-                         eta_s=(cfg.poses - len(pr.done)) * spp, bucket_counts=tuple(pr.counts))
-            if bar is not None:
-                bar.update(1)
-                if pr.failed:
-                    bar.set_postfix(failed=pr.failed, refresh=False)
-            self._log_progress(len(pr.done), spp)
             if pr.consecutive >= cfg.max_consecutive_failures:
+                self._drain(pr, bar)
                 reason = (f"{pr.consecutive} consecutive poses failed (limit "
                           f"{cfg.max_consecutive_failures}); last error: "
                           f"{capture.failure_reason}")
                 log.error("event=giving_up reason=%r", reason)
                 return DaemonState.FAILED, reason
+        self._drain(pr, bar)
         return DaemonState.DONE, ""
+
+    # ------------------------------------------------------------ writing
+    def _submit(self, capture: Capture, next_index: int) -> None:
+        """Write ``capture``: in the writer thread (``pipeline_writes``), else now."""
+        fut: Future[float]
+        if self.cfg.pipeline_writes:
+            if self._executor is None:
+                self._executor = ThreadPoolExecutor(max_workers=1,
+                                                    thread_name_prefix="nbv-writer")
+            fut = self._executor.submit(self._write, capture)
+        else:
+            fut = Future()
+            with self.stop.critical():
+                try:
+                    fut.set_result(self._write(capture))
+                except Exception as exc:
+                    fut.set_exception(exc)
+        self._pending = _PendingWrite(fut, capture, next_index)
+
+    def _drain(self, pr: _Progress, bar: Any) -> None:
+        """Wait for the write in flight (if any) and book it as complete."""
+        pending = self._pending
+        if pending is None:
+            return
+        try:
+            write_s = pending.future.result()
+        except AbortNow:
+            raise  # the write goes on in its thread; _finish waits for it
+        except BaseException:
+            self._pending = None
+            raise
+        self._pending = None
+        self.timing.write_s += write_s
+        capture = pending.capture
+        pr.written += 1
+        pr.done.add(capture.index)
+        if capture.ok:
+            pr.ok += 1
+            b = self.space.bucket_of(capture.yaw_ticks, capture.pitch_ticks)
+            if b is not None:
+                pr.counts[b] += 1
+            log.debug("event=capture index=%d status=ok yaw=%d pitch=%d points=%d write_s=%.4f",
+                      capture.index, capture.yaw_ticks, capture.pitch_ticks,
+                      len(capture.points_m), write_s)
+        else:
+            pr.failed += 1
+        spp = (time.perf_counter() - self._run_t0) / pr.written
+        self._status(completed=len(pr.done), ok=pr.ok, failed=pr.failed,
+                     consecutive_failures=pr.consecutive, next_index=pending.next_index,
+                     seconds_per_pose=spp, eta_s=(self.cfg.poses - len(pr.done)) * spp,
+                     bucket_counts=tuple(pr.counts))
+        if bar is not None:
+            bar.update(1)
+            if pr.failed:
+                bar.set_postfix(failed=pr.failed, refresh=False)
+        self._log_progress(len(pr.done), spp)
+        if self.cfg.trim_every and pr.written % self.cfg.trim_every == 0:
+            release_free_memory()
 
     def _log_progress(self, completed: int, spp: float) -> None:
         now = time.monotonic()
@@ -657,17 +712,28 @@ class CaptureSession:
             log.info("event=progress complete=%d/%d s_per_pose=%.3f", completed,
                      self.cfg.poses, spp)
 
-    def _write(self, capture: Capture) -> None:
+    def _write(self, capture: Capture) -> float:
+        t0 = time.perf_counter()
         if self._writer is None:
             assert self._meta is not None
             self._writer = self._writer_factory(self.cfg.session_dir, self._meta, self.cfg)
         self._writer.write_capture(capture)
+        return time.perf_counter() - t0
 
     def _finish(self, state: DaemonState, reason: str, pr: _Progress, *, park: bool,
                 aborted: bool = False) -> SessionResult:
         self.stop.shutting_down()
         self.notifier.stopping(status=f"{state.value}: {reason}" if reason else state.value)
         self._status(force=True, state=DaemonState.STOPPING)
+        try:
+            self._drain(pr, None)  # the capture being written is finished and counted
+        except Exception as exc:
+            log.error("event=write_failed error=%r", describe(exc))
+            if state is not DaemonState.FAILED:
+                state, reason = DaemonState.FAILED, f"writing a capture: {describe(exc)}"
+        if self._executor is not None:
+            self._executor.shutdown(wait=True)
+            self._executor = None
         if self._writer is not None:
             writer, self._writer = self._writer, None
             try:
@@ -684,8 +750,35 @@ class CaptureSession:
                      eta_s=None, bucket_counts=tuple(pr.counts))
         log.info("event=finished state=%s complete=%d/%d ok=%d failed=%d written=%d reason=%r",
                  state.value, completed, self.cfg.poses, pr.ok, pr.failed, pr.written, reason)
+        # a second signal while closing still counts: it cut the park short
+        aborted = aborted or self.stop.abort_requested
         return SessionResult(state, self.cfg.session_dir, self.cfg.poses, completed, pr.ok,
                              pr.failed, pr.written, reason, self.timing, aborted=aborted)
+
+
+@functools.cache
+def _malloc_trim() -> Callable[[int], int] | None:
+    """glibc's ``malloc_trim`` (None elsewhere)."""
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        trim: Callable[[int], int] = libc.malloc_trim
+    except (OSError, AttributeError):
+        return None
+    return trim
+
+
+def release_free_memory() -> None:
+    """Give memory that is free inside the C heap back to the OS.
+
+    Every capture allocates and frees a few MB of differently sized buffers (frames,
+    clouds, encoded messages); glibc keeps freed memory in the heap, so the resident size
+    of a long run creeps up by several MB per 1,000 captures although nothing leaks.
+    ``malloc_trim(0)`` (a few milliseconds) returns it; called every ``trim_every``
+    captures it keeps the daemon's memory flat over hours.
+    """
+    trim = _malloc_trim()
+    if trim is not None:
+        trim(0)
 
 
 def first_missing(done: set[int], planned: int) -> int:

@@ -12,6 +12,7 @@ import dataclasses
 import os
 import signal
 import threading
+import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from types import TracebackType
@@ -202,6 +203,7 @@ def test_signal_mid_write_leaves_closed_files(
             if capture.index == 2:
                 for _ in range(n_signals):
                     os.kill(os.getpid(), signal.SIGINT)
+                    time.sleep(0.05)  # two signals sent at once would merge into one
             self.inner.write_capture(capture)
 
         def close(self) -> None:
@@ -213,7 +215,10 @@ def test_signal_mid_write_leaves_closed_files(
         result = session.run()
         assert result.exit_code == (EXIT_OK if n_signals == 1 else EXIT_ABORTED)
         caps = captures(session.cfg.session_dir)
-        assert [c.index for c in caps] == [0, 1, 2]  # the capture being written is complete
+        # capture 2 was being written (in the writer thread) while the rig took view 3:
+        # capture 2 always completes; view 3 is kept unless a second signal abandoned it
+        # before it was submitted
+        assert [c.index for c in caps] in ([0, 1, 2], [0, 1, 2, 3])
         res = verify(session.cfg.session_dir)
         assert res.ok, res.problems
         assert torque(sim) == [0, 0]
