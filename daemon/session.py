@@ -19,6 +19,14 @@ Resume
     duplicated (a complete index is never visited again). Resuming with other settings
     (seed, schedule, planned count, rig limits) is refused (:class:`SessionMismatchError`).
 
+Writes
+    With ``pipeline_writes`` (the default) capture k is written (encoded, compressed,
+    fsync'ed) in a writer thread while the rig moves to and grabs pose k + 1, so the
+    write costs the loop nothing on a rig whose moves take longer than a write. At most
+    one write is in flight; it is waited for before the next one and before closing. A
+    crash therefore loses at most the capture being written and the view being taken;
+    neither is complete on disk, so a resumed run captures them again.
+
 Failed poses
     A pose that fails after the rig's retry budget is written with status FAILED and its
     reason, counts as complete, and is not retried on resume (it stays visible in the
