@@ -118,19 +118,19 @@ def _firmware_attachments(motor_source: Path, camera_cfg: object) -> dict[str, b
               help="Object to capture (directory name; with --sim a catalogue object, see "
                    "`nbv-capture objects`).")
 @click.option("--poses", type=click.IntRange(min=1), default=5000, show_default=True,
-              envvar="NBV_CAPTURE_POSES", help="Planned number of poses.")
+              envvar="NBV_CAPTURE_POSES", show_envvar=True, help="Planned number of poses.")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
-              envvar="NBV_CAPTURE_SEED", help="Seed of the pose schedule (and of the "
-              "simulated camera noise).")
+              envvar="NBV_CAPTURE_SEED", show_envvar=True,
+              help="Seed of the pose schedule (and of the simulated camera noise).")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path),
-              default=None, envvar="NBV_CAPTURE_OUT",
+              default=None, envvar="NBV_CAPTURE_OUT", show_envvar=True,
               help="Recording root; the session goes to OUT/OBJECT/<schedule>-seed<S>. "
                    "Default: $STATE_DIRECTORY (systemd), else ./captures.")
 @click.option("--config", "motor_config", type=click.Path(exists=True, dir_okay=False,
-              path_type=Path), default=None, envvar="NBV_CAPTURE_MOTOR_CONFIG",
+              path_type=Path), default=None, envvar="NBV_CAPTURE_MOTOR_CONFIG", show_envvar=True,
               help="Motor rig TOML (default: the shipped firmware_config/motors/rig.toml).")
 @click.option("--camera-config", type=click.Path(exists=True, dir_okay=False, path_type=Path),
-              default=None, envvar="NBV_CAPTURE_CAMERA_CONFIG",
+              default=None, envvar="NBV_CAPTURE_CAMERA_CONFIG", show_envvar=True,
               help="Camera TOML (default: the shipped firmware_config/camera/d415.toml).")
 @click.option("--sim", is_flag=True, help="Use the emulated rig: the motor emulator in its "
               "own process on a pty (driven by dynamixel-sdk) and a simulated D415. Never "
@@ -158,7 +158,8 @@ def _firmware_attachments(motor_source: Path, camera_cfg: object) -> dict[str, b
 @click.option("--progress/--no-progress", default=None,
               help="Progress bar on stderr (default: when stderr is a terminal).")
 @click.option("--fsync/--no-fsync", default=True, show_default=True,
-              help="fsync every capture (a power cut loses at most the capture in flight).")
+              help="fsync every capture (a power cut loses only the captures in flight, which a "
+                   "resumed run takes again).")
 def run_cmd(  # noqa: PLR0917 - one parameter per click option
     object_name: str, poses: int, seed: int, out_dir: Path | None, motor_config: Path | None,
     camera_config: Path | None, sim: bool, sim_speed: float | None, stratified: bool,
