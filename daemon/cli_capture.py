@@ -329,32 +329,28 @@ def status_cmd(object_name: str | None, as_json: bool, runtime_dir: Path | None,
     nbv-capture status --object bunny --json
     nbv-capture status --session captures/bunny/uniform-seed0
     """
-    from daemon.status import (
-        format_status,
-        list_status,
-        read_status,
-        status_path,
-    )
-    from daemon.status import runtime_dir as default_runtime_dir
+    from daemon.status import format_status, list_status, read_status, status_dirs, status_path
 
     if session_dir is not None:
         snaps = [_snapshot_from_disk(session_dir)]
     else:
-        run_dir = runtime_dir if runtime_dir is not None else default_runtime_dir()
+        dirs = [runtime_dir] if runtime_dir is not None else status_dirs()
+        where = " or ".join(str(d) for d in dirs)
         if object_name is not None:
-            path = status_path(run_dir, object_name)
-            if not path.exists():
+            paths = [status_path(d, object_name) for d in dirs]
+            found = [p for p in paths if p.exists()]
+            if not found:
                 raise click.ClickException(
-                    f"no status for object {object_name!r} in {run_dir} (no daemon has run for "
+                    f"no status for object {object_name!r} in {where} (no daemon has run for "
                     "it since boot; use --session DIR to read a recording, or --runtime-dir)")
             try:
-                snaps = [read_status(path)]
+                snaps = [read_status(found[0])]
             except (OSError, ValueError, KeyError, TypeError) as exc:
-                raise click.ClickException(f"cannot read {path}: {exc}") from exc
+                raise click.ClickException(f"cannot read {found[0]}: {exc}") from exc
         else:
-            snaps = list_status(run_dir)
+            snaps = [snap for d in dirs for snap in list_status(d)]
             if not snaps and not as_json:
-                click.echo(f"no capture daemon status files in {run_dir}")
+                click.echo(f"no capture daemon status files in {where}")
                 return
     if as_json:
         docs = [json.loads(s.to_json()) for s in snaps]

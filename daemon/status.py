@@ -138,6 +138,18 @@ def runtime_dir(environ: dict[str, str] | None = None) -> Path:
     return Path(tempfile.gettempdir()) / f"nbv-capture-{os.getuid()}"
 
 
+SYSTEM_RUNTIME_DIR = Path("/run/nbv-capture")  # RuntimeDirectory= of the systemd unit
+
+
+def status_dirs(environ: dict[str, str] | None = None) -> list[Path]:
+    """Where ``nbv-capture status`` looks: this user's runtime directory, then the system
+    service's (``/run/nbv-capture``)."""
+    dirs = [runtime_dir(environ)]
+    if SYSTEM_RUNTIME_DIR not in dirs:
+        dirs.append(SYSTEM_RUNTIME_DIR)
+    return dirs
+
+
 def status_path(run_dir: Path, object_name: str) -> Path:
     return Path(run_dir) / f"{object_name}.status.json"
 
@@ -151,6 +163,7 @@ def write_status(path: Path, snapshot: StatusSnapshot) -> None:
         with os.fdopen(fd, "w", encoding="utf-8") as fh:
             fh.write(snapshot.to_json())
             fh.write("\n")
+            os.fchmod(fh.fileno(), 0o644)  # readable by `nbv-capture status` of any user
         Path(tmp).replace(path)
     except BaseException:
         with contextlib.suppress(OSError):
