@@ -54,8 +54,8 @@ def timed(fn: Callable[[], Any], reps: int) -> tuple[float, Any]:
 class SubsampledRig:
     """A SyntheticRig whose views are randomly thinned to at most ``n_points``."""
 
-    def __init__(self, rig: SyntheticRig, n_points: int) -> None:
-        self.rig, self.n_points = rig, n_points
+    def __init__(self, scene: SyntheticRig, n_points: int) -> None:
+        self.scene, self.rig, self.n_points = scene, scene.rig, n_points
 
     def render(
         self,
@@ -64,7 +64,7 @@ class SubsampledRig:
         rng: np.random.Generator,
         error: NDArray[np.float64] | None = None,
     ) -> NDArray[np.float32]:
-        pts = self.rig.render(yaw, pitch, rng, error)
+        pts = self.scene.render(yaw, pitch, rng, error)
         if len(pts) > self.n_points:
             pts = pts[np.sort(rng.choice(len(pts), self.n_points, replace=False))]
         return pts
@@ -88,7 +88,7 @@ def write_recording(
         planned_poses=n_views,
         software_version=software_version(),
         format_version=FORMAT_VERSION,
-        rig=scene.rig.rig,
+        rig=scene.rig,
         session_id="bench",
     )
     errors = []
@@ -218,13 +218,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     raw_a = scene.render(ya, pa, rng)
     E = pose_error(ERROR_DEG, ERROR_M, rng)
     raw_b = scene.render(yb, pb, rng, E)
-    axis = scene.rig.rig.yaw.rotation_axis
-    obj_a = to_object_frame(raw_a, scene.rig.rig, ya, pa)
-    obj_b = to_object_frame(raw_b, scene.rig.rig, yb, pb)
+    axis = scene.rig.yaw.rotation_axis
+    obj_a = to_object_frame(raw_a, scene.rig, ya, pa)
+    obj_b = to_object_frame(raw_b, scene.rig, yb, pb)
     t_prep, target = timed(
-        lambda: prepare(obj_a, reg, camera_position_object_m(scene.rig.rig, ya, pa), axis), reps
+        lambda: prepare(obj_a, reg, camera_position_object_m(scene.rig, ya, pa), axis), reps
     )
-    source = prepare(obj_b, reg, camera_position_object_m(scene.rig.rig, yb, pb), axis)
+    source = prepare(obj_b, reg, camera_position_object_m(scene.rig, yb, pb), axis)
     t_icp, out = timed(lambda: register(source, target, reg), reps)
     resid = out.transformation @ E
     print(

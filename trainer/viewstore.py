@@ -4,7 +4,8 @@ frame, cached on disk and keyed by the recording's content.
 Layout of a store directory::
 
     index.json                      format version and one entry per object
-    <object>.<key12>.npz            the object's views (compressed NumPy)
+    <object>.<key12>.npz            the object's views (NumPy; not compressed: float32
+                                    coordinates only shrink to ~92% with zlib, for 2-4 s)
 
 Each object's views are the bucket representatives (``views_per_bucket = K``: the K
 captures nearest to the bucket centre) after TUR: kinematic transform, registration
@@ -552,7 +553,7 @@ def _save_object(
 
     def write(tmp: Path) -> None:
         with tmp.open("wb") as f:
-            np.savez_compressed(f, allow_pickle=False, **arrays)
+            np.savez(f, allow_pickle=False, **arrays)
 
     _atomic_write(store / file, write)
     return file, len(views)

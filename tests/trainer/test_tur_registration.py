@@ -146,3 +146,19 @@ def test_points_on_the_yaw_axis_are_left_out_of_the_registration_cloud() -> None
     assert len(prepare(pts, off, exclude_axis="y")) == len(pts)
     with pytest.raises(ConfigError, match="axis"):
         axis_mask(pts, "w", 0.005)
+
+
+def test_acceptance_check_agrees_with_a_kd_tree_search(block: SyntheticRig) -> None:
+    from trainer.tur.registration import check_alignment
+
+    rng = np.random.default_rng(12)
+    target = prepared_view(block, GRID.index(3, 4), rng)
+    source = prepared_view(block, GRID.index(4, 5), rng, pose_error(3.0, 0.003, rng))
+    out = register(source, target, CFG)
+    fitness, matched = check_alignment(source, target, out.transformation, CFG.check_distance_m)
+    assert out.fitness == pytest.approx(fitness, abs=2e-3)
+    assert out.information is not None
+    from trainer.tur.registration import information_from_points
+
+    ref = information_from_points(target.points[matched])
+    np.testing.assert_allclose(out.information, ref, rtol=5e-3)

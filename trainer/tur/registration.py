@@ -40,7 +40,7 @@ class RegistrationConfig:
     """ICP parameters and acceptance thresholds (lengths in metres)."""
 
     max_correspondence_m: float = 0.008
-    max_iterations: int = 30
+    max_iterations: int = 20
     relative_fitness: float = 1e-6  # ICP convergence criteria
     relative_rmse: float = 1e-6
     normal_radius_m: float = 0.004
@@ -245,7 +245,9 @@ def register(
     )
     T = np.asarray(result.transformation, dtype=np.float64)
     rmse = float(result.inlier_rmse) if len(result.correspondence_set) else float("inf")
-    fitness, matched = check_alignment(source, target, T, cfg.check_distance_m)
+    fitness, matched = _check_from_correspondences(
+        source, target, T, result.correspondence_set, cfg.check_distance_m
+    )
     corr = T @ np.linalg.inv(init_T)
     corr_deg, corr_m = rotation_angle_deg(corr), translation_m(corr)
     reasons = []
@@ -267,11 +269,30 @@ def register(
     return RegistrationOutcome(T, fitness, rmse, corr_deg, corr_m, True, information=info)
 
 
+def _check_from_correspondences(
+    source: PreparedCloud,
+    target: PreparedCloud,
+    T: NDArray[np.float64],
+    pairs: Any,
+    distance_m: float,
+) -> tuple[float, NDArray[np.int64]]:
+    """:func:`check_alignment` from ICP's final correspondences (each source point's
+    nearest target point within ``max_correspondence_m`` >= ``distance_m``, at the final
+    transform), without another nearest-neighbour search."""
+    cs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+    if len(source) == 0 or len(cs) == 0:
+        return 0.0, np.zeros(0, dtype=np.int64)
+    moved = source.points[cs[:, 0]] @ T[:3, :3].T + T[:3, 3]
+    d = np.linalg.norm(moved - target.points[cs[:, 1]], axis=1)
+    ok = d <= distance_m
+    return float(ok.sum()) / len(source), cs[ok, 1]
+
+
 def check_alignment(
     source: PreparedCloud, target: PreparedCloud, T: NDArray[np.float64], distance_m: float
 ) -> tuple[float, NDArray[np.int64]]:
     """Fraction of ``T @ source`` points within ``distance_m`` of the target, and the
-    target indices of those correspondences (nearest neighbours)."""
+    target indices of those correspondences (nearest neighbours; a KD-tree search)."""
     if len(source) == 0 or len(target) == 0:
         return 0.0, np.zeros(0, dtype=np.int64)
     moved = source.points @ T[:3, :3].T + T[:3, 3]

@@ -70,10 +70,14 @@ def voxel_filter(
         return np.zeros((0, 3), dtype=np.float32)
     origin = np.zeros(3) if origin_m is None else np.asarray(origin_m, dtype=np.float64)
     idx = np.floor((pts - origin) / voxel_m).astype(np.int64)
-    _, inverse, counts = np.unique(idx, axis=0, return_inverse=True, return_counts=True)
-    inverse = inverse.ravel()
-    sums = np.zeros((len(counts), 3))
-    np.add.at(sums, inverse, pts)
+    idx -= idx.min(axis=0)
+    span = idx.max(axis=0) + 1
+    # one int64 key per voxel, increasing in (ix, iy, iz) lexicographic order
+    key = (idx[:, 0] * span[1] + idx[:, 1]) * span[2] + idx[:, 2]
+    _, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
+    sums = np.stack(
+        [np.bincount(inverse, weights=pts[:, k], minlength=len(counts)) for k in range(3)], axis=1
+    )
     return (sums / counts[:, None]).astype(np.float32)
 
 
