@@ -22,6 +22,7 @@ anyway); when it changed, the content key decides.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import fcntl
 import hashlib
 import json
@@ -45,6 +46,7 @@ from trainer.ingest import IngestConfig, ViewIndex, ingest
 from trainer.tur.config import TurConfig
 from trainer.tur.multiview import (
     MultiviewReport,
+    RejectedRegistration,
     ViewInput,
     ViewRegistration,
     register_to_anchor,
@@ -499,13 +501,27 @@ def _register_object(
     result = register_views(reps, tur.registration, tur.multiview, progress=progress)
     regs = result.by_key()
     out = [(a, 0, v, regs[v.key]) for a, v in zip(sel.actions, reps, strict=True)]
+    n_extra = 0
+    rejected: list[RejectedRegistration] = []
     for a, rep in zip(sel.actions, reps, strict=True):
         for rank, pos in enumerate(sel.members[a][1:], 1):
             extra = view(pos)
-            out.append(
-                (a, rank, extra, register_to_anchor(extra, rep, regs[rep.key], tur.registration))
-            )
-    return out, result.report
+            reg = register_to_anchor(extra, rep, regs[rep.key], tur.registration)
+            n_extra += 1
+            if reg.fallback:
+                rejected.append(RejectedRegistration(extra.key, rep.key, reg.reason))
+            out.append((a, rank, extra, reg))
+    report = result.report
+    if n_extra:  # extra views: one registration each, onto their bucket's representative
+        report = dataclasses.replace(
+            report,
+            n_views=report.n_views + n_extra,
+            n_registrations=report.n_registrations + n_extra,
+            n_rejected=report.n_rejected + len(rejected),
+            fallback_keys=report.fallback_keys + tuple(r.source_key for r in rejected),
+            rejected=report.rejected + tuple(rejected),
+        )
+    return out, report
 
 
 def _save_object(

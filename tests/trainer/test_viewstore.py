@@ -172,6 +172,8 @@ def test_k_views_per_bucket(recording: tuple[Path, list[np.ndarray]], tmp_path: 
     )
     views = build_views(cfg).store.views("block")
     assert sorted(views.extra_clouds) == sorted(DOUBLED)
+    assert views.registration.n_views == len(PATCH) + len(DOUBLED)
+    assert views.n_fallback == views.registration.n_fallback == 0
     for a in DOUBLED:
         assert len(views.views_of(a)) == 2
         assert views.capture_indices[a] == [PATCH.index(a), len(PATCH) + DOUBLED.index(a)]
