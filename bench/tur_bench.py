@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import statistics
 import tempfile
 import time
@@ -206,6 +207,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     grid = ActionGrid()
     scene = SubsampledRig(SyntheticRig(block_with_hole()), n_points)
     reg = RegistrationConfig()
+    print(f"(load average at start: {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs)")
     print(
         f"TUR bench: {n_views} views of ~{n_points} points, pose errors up to "
         f"{ERROR_DEG} deg / {ERROR_M * 1e3:g} mm"
@@ -267,9 +269,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                 store_dir=Path(tmp) / f"store-{name}",
                 settings=StoreSettings(tur=tur),
             )
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             report = build_views(cfg)
-            t_build = time.perf_counter() - t0
+            t_build, c_build = time.perf_counter() - t0, time.process_time() - c0
             (ob,) = report.objects
             t1 = time.perf_counter()
             views = report.store.views("block")
@@ -290,7 +292,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             reg_r, reg_t = alignment_errors([i.correction for i in infos], errs, pairs)
             print(
                 f"\n== view store, {name}: {ob.n_views} views in {t_build:.1f} s "
-                f"(target < 60 s); {ob.registration.summary()}"
+                f"(target < 60 s; CPU {c_build:.1f} s); {ob.registration.summary()}"
             )
             print(f"   load {t_load:.2f} s; second build ({again.status}) {t_current:.2f} s")
             print(
@@ -317,6 +319,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         }
         voxels = (0.0, 0.5, 1.0, 2.0) if args.quick else (0.0, 0.25, 0.5, 0.75, 1.0, 1.5, 2.0)
         betti_section(raw, voxels, (0.002, 0.003, 0.004))
+    print(f"\n(load average at the end: {os.getloadavg()[0]:.1f})")
     return 0
 
 
