@@ -86,6 +86,6 @@ def test_registration_removes_the_simulated_bending() -> None:
     # the kinematic frame is right up to the simulated bending (0.3 deg, 0.5 mm sigma)
     assert kin_rot < 3.0 and kin_trans < 0.005
     assert reg_trans < 0.6 * kin_trans and reg_trans < 0.001
-    # measured 0.38 deg; 0.87 deg when the rod (on the yaw axis, not bending with the
+    # measured 0.42 deg; 0.87 deg when the rod (on the yaw axis, not bending with the
     # object) is left in the registration clouds (exclude_axis_radius_m=None)
     assert reg_rot < 0.65
