@@ -18,12 +18,13 @@ organised so that almost every step is a union-find operation:
 * beta1 = (alive classes) - rank(leftover rows).
 
 Which rows must be looked at: a triangle all of whose edges are in the zero class is a
-sum of rows already used, so it can be skipped. Phase A walks the vertices along a
-Z-order curve and, for each new edge, tries the triangles of its lower star until one
-kills or merges it (usually the first one tried); phase B then visits, once, every
-triangle that still has an edge outside the zero class, grouped by lower vertex. The
-radii are nested, so the state carries from one radius to the next: only the new edges
-and triangles are added (a triangle of an earlier radius was used or was all zero then).
+sum of rows already used, so it can be skipped. The edges are taken in Z-order of their
+lower vertex (whose neighbourhood is marked once); an edge still outside the zero class
+visits its triangles until it joins the zero class, and every triangle is visited from at
+most one edge (sound: a triangle no edge visits has all three edges in the zero class).
+The radii are nested, so the state carries from one radius to the next: only the new
+edges and triangles are added (a triangle of a smaller radius was used, or was all zero,
+then). ``fresh`` computes each radius from scratch instead (a cross-check).
 
 The result is independent of the processing order; only the speed depends on it. The
 reference (:mod:`trainer.topology.reference`) checks it against ripser.py.
@@ -47,9 +48,6 @@ from trainer.topology.edges import (
 from trainer.topology.gf2 import gf2_rank_rows3
 from trainer.topology.result import BettiNumbers
 from trainer.topology.union_find import components_per_level, find
-
-# Phase A retries an edge's lower star at most this often before leaving it to phase B.
-_PHASE_A_ROUNDS = 1
 
 
 @numba.njit(cache=True, inline="always")
@@ -104,7 +102,6 @@ def _betti_kernel(  # noqa: PLR0917 (compiled kernel, positional arguments)
     hi: NDArray[np.int32],
     starts: NDArray[np.int64],
     n_levels: int,
-    rounds: int,
     fresh: bool,
 ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
     n_edges = lo.shape[0]
@@ -132,7 +129,6 @@ def _betti_kernel(  # noqa: PLR0917 (compiled kernel, positional arguments)
     handled = np.full(n_edges, -1, np.int16)
     left = np.empty((1024, 3), np.int32)
     n_left = 0
-    pend = np.empty(max(n, 1), np.int32)
     bl = np.empty(max(n_edges, 1), np.int32)
     bsorted = np.empty(max(n_edges, 1), np.int32)
     gcount = np.zeros(n + 1, np.int64)
@@ -163,46 +159,7 @@ def _betti_kernel(  # noqa: PLR0917 (compiled kernel, positional arguments)
                         ncomp -= 1
                         cls[e] = zero
 
-        # phase A: kill each new edge with a triangle of its lower star
-        for b in range(n):
-            npend = 0
-            for j in range(first_level, i + 1):
-                for e in range(starts[j * n + b], starts[j * n + b + 1]):
-                    if cls[e] != zero:
-                        pend[npend] = e
-                        npend += 1
-            if npend == 0:
-                continue
-            cur += 1
-            for j in range(i + 1):
-                for f in range(starts[j * n + b], starts[j * n + b + 1]):
-                    stamp[lo[f]] = cur
-                    meid[lo[f]] = f
-            for _ in range(rounds):
-                m = 0
-                for k in range(npend):
-                    e = pend[k]
-                    a = lo[e]
-                    done = find(cls, e) == zero
-                    j = 0
-                    while not done and j <= i:
-                        for f in range(starts[j * n + a], starts[j * n + a + 1]):
-                            w = lo[f]
-                            if stamp[w] != cur:
-                                continue
-                            kk, _x, _y, _z = _apply_row(cls, e, f, meid[w], zero)
-                            if kk in {1, 2}:  # progress: the rest is left to phase B
-                                done = True
-                                break
-                        j += 1
-                    if not done:
-                        pend[m] = e
-                        m += 1
-                if m in (npend, 0):
-                    break
-                npend = m
-
-        # phase B: every triangle with an edge outside the zero class, once
+        # every triangle with an edge outside the zero class, once, grouped by lower vertex
         nb = 0
         for e in range(e_end):
             if find(cls, e) != zero:
@@ -323,9 +280,7 @@ def compute_betti(
         zeros = tuple(0 for _ in radii)
         return BettiNumbers(radii_m=radii, beta0=zeros, beta1=zeros, n_points=0)
     edges = build_edges(pts, radii)
-    b0, b1 = _betti_kernel(
-        n, edges.lo, edges.hi, edges.starts, len(radii), _PHASE_A_ROUNDS, False
-    )
+    b0, b1 = _betti_kernel(n, edges.lo, edges.hi, edges.starts, len(radii), False)
     return BettiNumbers(
         radii_m=radii,
         beta0=tuple(int(v) for v in b0),
@@ -345,7 +300,7 @@ def compute_betti_per_radius(
         zeros = tuple(0 for _ in radii)
         return BettiNumbers(radii_m=radii, beta0=zeros, beta1=zeros, n_points=0)
     edges = build_edges(pts, radii)
-    b0, b1 = _betti_kernel(n, edges.lo, edges.hi, edges.starts, len(radii), _PHASE_A_ROUNDS, True)
+    b0, b1 = _betti_kernel(n, edges.lo, edges.hi, edges.starts, len(radii), True)
     return BettiNumbers(
         radii_m=radii,
         beta0=tuple(int(v) for v in b0),
