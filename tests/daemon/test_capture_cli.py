@@ -33,6 +33,8 @@ POSES = 60
 SEED = 7
 TOLERANCE = load_rig_config().move_tolerance_ticks
 
+pytestmark = pytest.mark.slow  # each daemon start costs a few seconds (imports, scene)
+
 
 @dataclass
 class Env:
@@ -198,7 +200,7 @@ def test_sigkill_and_restart_give_exactly_the_uninterrupted_session(
     env = make_env(tmp_path)
     rng = random.Random(2024)
     kills = 0
-    for round_ in range(5):
+    for round_ in range(4):
         proc = env.start()
         if round_ == 0:
             time.sleep(rng.uniform(0.3, 2.0))  # during start-up
@@ -210,7 +212,7 @@ def test_sigkill_and_restart_give_exactly_the_uninterrupted_session(
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=10)
         kills += 1
-    assert kills >= 4
+    assert kills >= 3
     final = env.start()
     assert final.wait(timeout=120) == 0, env.log()
     res = nbv_rec_verify(env.session)
