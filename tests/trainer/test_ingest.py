@@ -20,8 +20,10 @@ CAM = PinholeCamera(stride=8)  # a few hundred points per view: fast files
 
 def poses(n: int, seed: int) -> list[tuple[int, int]]:
     rng = np.random.default_rng(seed)
-    return [(int(y), int(p)) for y, p in zip(rng.integers(0, 4096, n),
-                                             rng.integers(1024, 3073, n), strict=True)]
+    return [
+        (int(y), int(p))
+        for y, p in zip(rng.integers(0, 4096, n), rng.integers(1024, 3073, n), strict=True)
+    ]
 
 
 @pytest.fixture(scope="module")
@@ -29,8 +31,9 @@ def recordings(tmp_path_factory: pytest.TempPathFactory) -> Path:
     root = tmp_path_factory.mktemp("rec")
     scene = SyntheticRig(block_with_hole(), camera=CAM)
     rng = np.random.default_rng(0)
-    write_session(root / "block" / "s1", scene, poses(30, 1), rng, failed=(3, 17),
-                  captures_per_segment=8)
+    write_session(
+        root / "block" / "s1", scene, poses(30, 1), rng, failed=(3, 17), captures_per_segment=8
+    )
     write_session(root / "block" / "s2", scene, poses(12, 2), rng, captures_per_segment=5)
     write_session(root / "other" / "s1", scene, poses(6, 3), rng, object_name="other")
     return root
@@ -77,8 +80,7 @@ def test_same_session_twice_is_refused(recordings: Path, tmp_path: Path) -> None
     assert len(ingest([recordings, recordings / "other"], ["other"])["other"].records) == 6
 
 
-def test_content_hash_is_deterministic_and_tracks_changes(recordings: Path,
-                                                          tmp_path: Path) -> None:
+def test_content_hash_is_deterministic_and_tracks_changes(recordings: Path, tmp_path: Path) -> None:
     a = ingest([recordings], ["other"])["other"].content_hash
     b = ingest([recordings], ["other"])["other"].content_hash
     assert a == b
@@ -87,8 +89,13 @@ def test_content_hash_is_deterministic_and_tracks_changes(recordings: Path,
     assert ingest([tmp_path / "moved"])["other"].content_hash == a
     # another capture does
     scene = SyntheticRig(block_with_hole(), camera=CAM)
-    write_session(tmp_path / "moved" / "other" / "s2", scene, poses(1, 9),
-                  np.random.default_rng(1), object_name="other")
+    write_session(
+        tmp_path / "moved" / "other" / "s2",
+        scene,
+        poses(1, 9),
+        np.random.default_rng(1),
+        object_name="other",
+    )
     assert ingest([tmp_path / "moved"])["other"].content_hash != a
 
 
@@ -149,7 +156,12 @@ def test_changed_recording_is_detected_when_loading(recordings: Path, tmp_path: 
     idx = ingest([tmp_path / "r"])["other"]
     shutil.rmtree(tmp_path / "r" / "other" / "s1")
     scene = SyntheticRig(block_with_hole(), camera=CAM)
-    write_session(tmp_path / "r" / "other" / "s1", scene, poses(6, 99),
-                  np.random.default_rng(5), object_name="other")
+    write_session(
+        tmp_path / "r" / "other" / "s1",
+        scene,
+        poses(6, 99),
+        np.random.default_rng(5),
+        object_name="other",
+    )
     with pytest.raises(DataError, match="changed since it was indexed"):
         load_clouds(idx, [0])
