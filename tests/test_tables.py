@@ -34,3 +34,13 @@ def test_values_and_rewards() -> None:
 def test_shape_checked() -> None:
     with pytest.raises(DataError, match="does not match"):
         ObjectTable("t", (0.002,), np.zeros((2, 2, 2, 2), np.int32), np.ones(2, bool))
+
+
+def test_grid_must_match_the_action_count() -> None:
+    from trainer.actions import ActionGrid
+
+    t = _table()
+    ok = ObjectTable("t", t.radii_m, t.betti, t.valid, grid=ActionGrid(3, 1))
+    assert ok.grid is not None and ok.grid.n_actions == 3
+    with pytest.raises(DataError, match="grid 20 x 10 has 200"):
+        ObjectTable("t", t.radii_m, t.betti, t.valid, grid=ActionGrid())

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from trainer.actions import ActionGrid
 from trainer.errors import DataError
 
 
@@ -21,13 +22,15 @@ class ObjectTable:
 
     ``betti[a, b, r, k]``: beta_k (k = 0, 1) at radius ``radii_m[r]`` of the union of the
     views of buckets a and b; symmetric in (a, b); ``-1`` where unknown. ``valid[a]`` is
-    False for buckets with no view (masked actions).
+    False for buckets with no view (masked actions). ``grid`` is the action grid the
+    views were bucketed on (with the recording's rig geometry), when known.
     """
 
     object_name: str
     radii_m: tuple[float, ...]
     betti: NDArray[np.int32]  # (A, A, R, 2)
     valid: NDArray[np.bool_]  # (A,)
+    grid: ActionGrid | None = None
 
     def __post_init__(self) -> None:
         A = self.valid.shape[0]
@@ -35,6 +38,11 @@ class ObjectTable:
             raise DataError(
                 f"table {self.object_name!r}: betti shape {self.betti.shape} does not match "
                 f"({A}, {A}, {len(self.radii_m)}, 2)"
+            )
+        if self.grid is not None and self.grid.n_actions != A:
+            raise DataError(
+                f"table {self.object_name!r}: {A} actions but its grid "
+                f"{self.grid.n_yaw} x {self.grid.n_pitch} has {self.grid.n_actions}"
             )
 
     @property
