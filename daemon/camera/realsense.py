@@ -10,6 +10,7 @@ is how the tests exercise this class without hardware.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import time
 from pathlib import Path
@@ -93,8 +94,15 @@ class RealSenseCamera(CameraDriver):
 
     def _close_source(self) -> None:
         pipeline, self._pipeline = self._pipeline, None
-        if pipeline is not None:
-            pipeline.stop()
+        if pipeline is None:
+            return
+        if self._playback is not None:
+            # librealsense races when a non-real-time playback is stopped while its
+            # reader thread is blocked on a full queue (it aborted the process under
+            # load here): return to real-time playback first, then stop.
+            with contextlib.suppress(RuntimeError):
+                pipeline.get_active_profile().get_device().as_playback().set_real_time(True)
+        pipeline.stop()
 
     def _wait_frame(self, timeout_ms: int) -> Any | None:
         if self._pipeline is None:
