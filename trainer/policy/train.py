@@ -25,7 +25,7 @@ import copy
 import logging
 import time
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -74,7 +74,21 @@ class TrainResult:
 
 def run(cfg: TrainConfig) -> TrainResult:
     """Load the tables at ``cfg.db`` and train (or resume) the policy."""
-    return train(cfg, load_tables(cfg.db), view_voxel_m=table_voxel_size_m(cfg.db))
+    tables = load_tables(cfg.db)
+    return train(adopt_table_grid(cfg, tables), tables, view_voxel_m=table_voxel_size_m(cfg.db))
+
+
+def adopt_table_grid(cfg: TrainConfig, tables: Mapping[str, ObjectTable]) -> TrainConfig:
+    """The config with the action grid (bucket counts and rig geometry) the tables were
+    built on, when they record one; tables on different grids are refused."""
+    grids = {t.grid for t in tables.values() if t.grid is not None}
+    if not grids:
+        return cfg
+    if len(grids) > 1:
+        sizes = sorted({f"{g.n_yaw} x {g.n_pitch}" for g in grids})
+        raise ConfigError(f"the tables were bucketed on different grids ({', '.join(sizes)})")
+    grid = grids.pop()
+    return replace(cfg, n_yaw=grid.n_yaw, n_pitch=grid.n_pitch, rig=grid.rig)
 
 
 def training_objects(cfg: TrainConfig, tables: Mapping[str, ObjectTable]) -> tuple[str, ...]:
