@@ -13,9 +13,10 @@ from trainer.errors import ConfigError
 from trainer.policy.config import TrainConfig
 from trainer.policy.synthetic import synthetic_tables
 from trainer.policy.train import adopt_table_grid, train
+from trainer.tables import ObjectTable
 
 
-def _with_grid(grid: ActionGrid, seed: int = 0) -> dict:  # type: ignore[type-arg]
+def _with_grid(grid: ActionGrid, seed: int = 0) -> dict[str, ObjectTable]:
     return {
         n: dataclasses.replace(t, grid=grid)
         for n, t in synthetic_tables(grid, 2, seed=seed).items()
