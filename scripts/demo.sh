@@ -17,6 +17,8 @@ PITCH_BUCKETS=${DEMO_PITCH_BUCKETS:-4}
 CYCLES=${DEMO_CYCLES:-40}
 BATCHES=${DEMO_BATCHES:-64}
 SEED=${DEMO_SEED:-0}
+# 848x480 instead of 1280x720: ~1 mm point spacing, ~8x cheaper Betti numbers.
+CAMERA_CONFIG=${DEMO_CAMERA_CONFIG:-firmware_config/camera/d415-848x480.toml}
 
 REC="$OUT/recordings"
 STORE="$OUT/viewstore"
@@ -33,7 +35,7 @@ step "1/7 capture on the emulated rig: $OBJECTS $HELDOUT ($POSES poses each)"
 for obj in $OBJECTS $HELDOUT; do
   # Re-running resumes: a finished session is left as it is.
   nbv-capture run --sim --sim-speed 100 --object "$obj" --poses "$POSES" --seed "$SEED" \
-    --out "$REC" --no-fsync --no-progress
+    --camera-config "$CAMERA_CONFIG" --out "$REC" --no-fsync --no-progress
 done
 
 step "2/7 inspect and verify the recordings"
