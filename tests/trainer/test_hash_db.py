@@ -87,3 +87,23 @@ def test_one_writer_at_a_time_and_missing_tables(tmp_path: Path) -> None:
     (tmp_path / "junk.sqlite").write_bytes(b"not a database at all" * 100)
     with pytest.raises(DataError):
         HashDB.open(tmp_path / "junk.sqlite")
+
+
+def test_the_grid_round_trips_into_the_tables(tmp_path: Path) -> None:
+    from recordings.rig import RigGeometry
+    from trainer.actions import ActionGrid
+    from trainer.hashtable.db import Entry, HashDB, TableSettings, load_tables
+
+    grid = ActionGrid(3, 2, RigGeometry(crop_half_extent_m=0.09))
+    rec = ObjectRecord("mug", "k" * 64, 6, (0, 1, 3, 5), 0.0005, "global", grid)
+    db = HashDB.open(tmp_path / "t.sqlite")
+    try:
+        db.ensure_settings(TableSettings((0.002, 0.003), 0.0005, "global"))
+        db.ensure_object(rec)
+        db.add([Entry("mug", 0, 1, 10, (2, 1), (0, 0), 0.01)])
+        assert db.objects()["mug"].grid == grid
+    finally:
+        db.close()
+    table = load_tables(tmp_path / "t.sqlite")["mug"]
+    assert table.grid == grid
+    assert table.betti[1, 0, 0, 0] == 2

@@ -26,10 +26,12 @@ from typing import IO
 
 import numpy as np
 
+from recordings.rig import RigGeometry
+from trainer.actions import ActionGrid
 from trainer.errors import DataError
 from trainer.tables import ObjectTable
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: objects.grid (bucket counts and rig geometry)
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -40,7 +42,8 @@ CREATE TABLE IF NOT EXISTS objects (
     actions TEXT NOT NULL,
     voxel_size_m REAL,
     registration_mode TEXT NOT NULL,
-    added_ns INTEGER NOT NULL
+    added_ns INTEGER NOT NULL,
+    grid TEXT
 );
 CREATE TABLE IF NOT EXISTS betti (
     object TEXT NOT NULL,
@@ -79,6 +82,22 @@ class ObjectRecord:
     actions: tuple[int, ...]  # the valid (non-empty) buckets
     voxel_size_m: float | None
     registration_mode: str
+    grid: ActionGrid | None = None  # the grid the views were bucketed on
+
+
+def _grid_to_json(grid: ActionGrid | None) -> str | None:
+    if grid is None:
+        return None
+    return json.dumps(
+        {"n_yaw": grid.n_yaw, "n_pitch": grid.n_pitch, "rig": json.loads(grid.rig.to_json())}
+    )
+
+
+def _grid_from_json(text: str | None) -> ActionGrid | None:
+    if text is None:
+        return None
+    d = json.loads(text)
+    return ActionGrid(int(d["n_yaw"]), int(d["n_pitch"]), RigGeometry.from_dict(d["rig"]))
 
 
 @dataclass(frozen=True)
@@ -183,11 +202,12 @@ class HashDB:
     def objects(self) -> dict[str, ObjectRecord]:
         out = {}
         for row in self._conn.execute(
-            "SELECT name, content_key, n_actions, actions, voxel_size_m, registration_mode "
-            "FROM objects"
+            "SELECT name, content_key, n_actions, actions, voxel_size_m, registration_mode, "
+            "grid FROM objects"
         ):
             out[row[0]] = ObjectRecord(
-                row[0], row[1], int(row[2]), tuple(json.loads(row[3])), row[4], row[5]
+                row[0], row[1], int(row[2]), tuple(json.loads(row[3])), row[4], row[5],
+                _grid_from_json(row[6]),
             )
         return out
 
@@ -213,7 +233,7 @@ class HashDB:
             if old is not None:
                 self._conn.execute("DELETE FROM betti WHERE object = ?", (rec.name,))
             self._conn.execute(
-                "INSERT OR REPLACE INTO objects VALUES (?, ?, ?, ?, ?, ?, ?)",
+                "INSERT OR REPLACE INTO objects VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
                 (
                     rec.name,
                     rec.content_key,
@@ -222,6 +242,7 @@ class HashDB:
                     rec.voxel_size_m,
                     rec.registration_mode,
                     time.time_ns(),
+                    _grid_to_json(rec.grid),
                 ),
             )
         return old is not None
@@ -309,5 +330,5 @@ def load_tables(db_path: Path, objects: Sequence[str] | None = None) -> dict[str
                 betti[e.b, e.a] = vals
             valid = np.zeros(rec.n_actions, dtype=bool)
             valid[list(rec.actions)] = True
-            out[name] = ObjectTable(name, settings.radii_m, betti, valid)
+            out[name] = ObjectTable(name, settings.radii_m, betti, valid, grid=rec.grid)
         return out

@@ -133,6 +133,7 @@ def _object_record(source: ViewSource, name: str) -> ObjectRecord:
         actions=actions,
         voxel_size_m=views.config.voxel_size_m,
         registration_mode=views.config.registration_mode,
+        grid=views.grid,
     )
 
 
