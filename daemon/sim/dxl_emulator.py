@@ -260,7 +260,14 @@ class DxlEmulator:
 
 
 def _child_main(control_fd: int) -> None:
-    """Entry point of the emulator process: the spec arrives on the control channel."""
+    """Entry point of the emulator process: the spec arrives on the control channel.
+
+    Ctrl-C in the terminal must not kill the emulator under the daemon: the owning
+    :class:`EmulatorProcess` stops it (a "stop" call, else SIGTERM).
+    """
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     conn = Connection(control_fd)
     try:
         spec = conn.recv()
@@ -307,10 +314,13 @@ class EmulatorProcess:
         parent_sock, child_sock = socket.socketpair()
         child_fd = child_sock.fileno()
         # A fresh interpreter (not multiprocessing): no re-import of the caller's __main__.
+        # Its own session: a terminal's Ctrl-C (SIGINT to the foreground process group)
+        # reaches only the parent, which then closes the emulator itself.
         self._proc = subprocess.Popen(
             [sys.executable, "-m", "daemon.sim.dxl_emulator", "--control-fd", str(child_fd)],
             pass_fds=(child_fd,),
             stdin=subprocess.DEVNULL,
+            start_new_session=True,
         )
         child_sock.close()
         self._conn = Connection(parent_sock.detach())
@@ -323,7 +333,7 @@ class EmulatorProcess:
         except (EOFError, OSError) as exc:
             self._kill()
             raise EmulatorError(f"emulator process failed to start ({exc})") from None
-        except EmulatorError:
+        except BaseException:  # EmulatorError, a pickling error, KeyboardInterrupt...
             self._kill()
             raise
         if kind != "ready":

@@ -2,8 +2,13 @@
 
 from __future__ import annotations
 
+import os
+import signal
+import subprocess
 import time
 from collections.abc import Iterator
+from multiprocessing.connection import Connection
+from typing import Any
 
 import pytest
 from dynamixel_sdk import (
@@ -18,6 +23,7 @@ from dynamixel_sdk import (
 from daemon.motors.control_table import load_control_table
 from daemon.motors.hardware_status import ALERT_BIT, StatusError
 from daemon.motors.port import WaitingPortHandler
+from daemon.sim import dxl_emulator
 from daemon.sim.dxl_emulator import EmulatorError, EmulatorProcess
 from daemon.sim.dxl_faults import Fault
 from daemon.sim.dxl_motor import VirtualMotorSpec
@@ -274,3 +280,33 @@ def test_time_based_profile_and_homing_offset(
     moving_status, _, _ = ph.read1ByteTxRx(port, 2, A["Moving"] + 1)
     assert moving_status & 0x01  # in position
     assert moving_status >> 4 == 3  # trapezoidal profile
+
+
+def test_child_has_its_own_session_and_ignores_sigint(emu: EmulatorProcess) -> None:
+    # Ctrl-C goes to the terminal's foreground process group; the daemon must stop the
+    # emulator itself, after its own clean shutdown.
+    assert emu.pid is not None
+    assert os.getsid(emu.pid) != os.getsid(0)
+    os.kill(emu.pid, signal.SIGINT)
+    time.sleep(0.2)
+    assert emu.read_item(2, "ID") == 2  # still serving
+
+
+def test_child_is_killed_when_start_up_fails(monkeypatch: pytest.MonkeyPatch) -> None:
+    started: list[subprocess.Popen[bytes]] = []
+    real_popen = subprocess.Popen
+
+    def popen(*args: Any, **kwargs: Any) -> subprocess.Popen[bytes]:
+        proc = real_popen(*args, **kwargs)
+        started.append(proc)
+        return proc
+
+    def send(self: Connection, obj: object) -> None:
+        raise RuntimeError("cannot send the spec")
+
+    monkeypatch.setattr(dxl_emulator.subprocess, "Popen", popen)
+    monkeypatch.setattr(Connection, "send", send)
+    with pytest.raises(RuntimeError, match="cannot send the spec"):
+        EmulatorProcess(motors=[VirtualMotorSpec(1)])
+    assert len(started) == 1
+    assert started[0].poll() is not None  # not left running
