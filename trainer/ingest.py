@@ -239,7 +239,9 @@ def _ingest_session(state: _ObjectState, session_dir: Path, cfg: IngestConfig, b
     state.hasher.update(f"session|{meta.session_id}|{rig.to_json()}|".encode())
     first = len(state.records)
     n_captures = n_failed = n_small = 0
-    pending: list[tuple[int, Capture]] = []  # (yield number, capture) of indexed captures
+    # Yield number of each indexed capture (only the number: keeping the Capture would keep
+    # its cloud alive for the whole session).
+    pending: list[int] = []
     errors: list[str] = []
     try:
         for n_captures, c in enumerate(reader.captures(load_depth=False, dedupe=True), 1):
@@ -275,7 +277,7 @@ def _ingest_session(state: _ObjectState, session_dir: Path, cfg: IngestConfig, b
                 location=CloudLocation(session_dir, None, c.index),
             )
             state.records.append(record)
-            pending.append((n_captures - 1, c))
+            pending.append(n_captures - 1)
             if state.topk is not None and action is not None:
                 state.topk.offer(action, dist, position, c.points_m)
     except RecordingError as exc:
@@ -284,7 +286,7 @@ def _ingest_session(state: _ObjectState, session_dir: Path, cfg: IngestConfig, b
 
     segments = _segment_of_each_yield(reader, n_captures) if not errors else None
     if segments is not None:
-        for (k, _), pos in zip(pending, range(first, len(state.records)), strict=True):
+        for k, pos in zip(pending, range(first, len(state.records)), strict=True):
             r = state.records[pos]
             state.records[pos] = dataclasses.replace(
                 r, location=CloudLocation(session_dir, segments[k], r.capture_index)
