@@ -20,7 +20,12 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 
 from trainer.errors import ConfigError, DataError
-from trainer.topology.grid import cell_coordinates, grid_edges, morton_keys
+from trainer.topology.grid import (
+    cell_coordinates,
+    grid_edges,
+    morton_keys,
+    shortest_edge_first,
+)
 
 DEFAULT_RADII_M: tuple[float, ...] = (0.002, 0.003, 0.004)
 
@@ -185,18 +190,7 @@ def _bucket_edges(  # noqa: PLR0917 (compiled kernel, positional arguments)
         lo[pos] = a
         hi[pos] = b
         ln[pos] = length[k]
-    # shortest edge of each bucket first: the preferred spanning-tree edge of its vertex
-    for bucket in range(n_levels * n):
-        s = starts[bucket]
-        t = starts[bucket + 1]
-        if t - s > 1:
-            best = s
-            for p in range(s + 1, t):
-                if ln[p] < ln[best]:
-                    best = p
-            if best != s:
-                lo[s], lo[best] = lo[best], lo[s]
-                ln[s], ln[best] = ln[best], ln[s]
+    shortest_edge_first(lo, ln, starts)
     return lo, hi, starts
 
 

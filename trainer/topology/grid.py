@@ -92,6 +92,25 @@ def _neighbour_cells(
 
 
 @numba.njit(cache=True, nogil=True)
+def shortest_edge_first(lo: NDArray[np.int32], ln: NDArray[np.float64],
+                        starts: NDArray[np.int64]) -> None:
+    """Move the shortest edge of each (level, upper vertex) bucket to its front, in place:
+    the preferred spanning-tree edge of that vertex. ``ln`` may hold lengths or squared
+    lengths (only their order matters); ``hi`` is constant within a bucket."""
+    for bucket in range(starts.shape[0] - 1):
+        s = starts[bucket]
+        t = starts[bucket + 1]
+        if t - s > 1:
+            best = s
+            for p in range(s + 1, t):
+                if ln[p] < ln[best]:
+                    best = p
+            if best != s:
+                lo[s], lo[best] = lo[best], lo[s]
+                ln[s], ln[best] = ln[best], ln[s]
+
+
+@numba.njit(cache=True, nogil=True)
 def _grid_edges(  # noqa: PLR0917 (compiled kernel, positional arguments)
     x: NDArray[np.float64],
     y: NDArray[np.float64],
@@ -142,18 +161,7 @@ def _grid_edges(  # noqa: PLR0917 (compiled kernel, positional arguments)
                             dy = y[a] - y[b]
                             dz = z[a] - z[b]
                             ln[pos] = (dx * dx + dy * dy) + dz * dz
-    # shortest edge of each bucket first: the preferred spanning-tree edge of its vertex
-    for bucket in range(n_levels * n):
-        s = starts[bucket]
-        t = starts[bucket + 1]
-        if t - s > 1:
-            best = s
-            for p in range(s + 1, t):
-                if ln[p] < ln[best]:
-                    best = p
-            if best != s:
-                lo[s], lo[best] = lo[best], lo[s]
-                ln[s], ln[best] = ln[best], ln[s]
+    shortest_edge_first(lo, ln, starts)
     return lo, hi, starts
 
 
