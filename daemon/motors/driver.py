@@ -13,6 +13,7 @@ switches torque off.
 
 from __future__ import annotations
 
+import errno
 import logging
 import numbers
 import threading
@@ -37,6 +38,7 @@ from daemon.motors.errors import (
     MotorNotFoundError,
     MoveAbortedError,
     MoveTimeoutError,
+    SerialPortNotFoundError,
     SettingsMismatchError,
     WrongModelError,
 )
@@ -165,9 +167,21 @@ class DynamixelBus:
             port = WaitingPortHandler(self.port_name, latency_timer_ms=cfg.latency_timer_ms)
             try:
                 ok = port.setBaudRate(cfg.baud_rate)
-            except (serial.SerialException, OSError) as exc:
-                raise MotorCommError(f"cannot open serial port {self.port_name}: {exc}") from None
+            except BaseException as exc:
+                _discard_port(port)  # the SDK may have opened it before failing
+                if getattr(exc, "errno", None) == errno.ENOENT:
+                    raise SerialPortNotFoundError(
+                        f"serial port {self.port_name} does not exist (is the U2D2 plugged "
+                        "in? check the port in the motor config or pass --port)",
+                        port=self.port_name,
+                    ) from None
+                if isinstance(exc, (serial.SerialException, OSError)):
+                    raise MotorCommError(
+                        f"cannot open serial port {self.port_name}: {exc}"
+                    ) from None
+                raise
             if not ok:
+                _discard_port(port)
                 raise MotorCommError(
                     f"{self.port_name}: dynamixel-sdk does not support {cfg.baud_rate} baud"
                 )
@@ -616,3 +630,15 @@ class DynamixelBus:
     def park(self) -> None:
         """Move to the configured park pose."""
         self.move(self.config.park.yaw_ticks, self.config.park.pitch_ticks)
+
+
+def _discard_port(port: WaitingPortHandler) -> None:
+    """Close a port that failed to set up, if the SDK got as far as opening it."""
+    ser = port.ser
+    if ser is None:
+        return
+    try:
+        ser.close()
+    except (OSError, serial.SerialException) as exc:  # pragma: no cover - best effort
+        log.warning("closing %s: %s", port.port_name, exc)
+    port.is_open = False

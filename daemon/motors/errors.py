@@ -11,6 +11,15 @@ class MotorCommError(MotorError):
     """No valid reply (timeout, corrupt packet) after the retry budget, or the port failed."""
 
 
+class SerialPortNotFoundError(MotorCommError):
+    """The configured serial port does not exist (a configuration or wiring problem:
+    retrying will not help)."""
+
+    def __init__(self, message: str, *, port: str) -> None:
+        super().__init__(message)
+        self.port = port
+
+
 class MotorNotFoundError(MotorCommError):
     """A configured motor ID does not answer a ping."""
 

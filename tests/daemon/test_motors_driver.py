@@ -12,6 +12,7 @@ from collections.abc import Iterator
 
 import numpy as np
 import pytest
+import serial
 
 from daemon.errors import MotorError
 from daemon.motors.base import MotorBus
@@ -23,6 +24,7 @@ from daemon.motors.errors import (
     MotorCommError,
     MotorNotFoundError,
     MoveAbortedError,
+    SerialPortNotFoundError,
     WrongModelError,
 )
 from daemon.sim.dxl_emulator import EmulatorProcess
@@ -105,8 +107,32 @@ def test_motor_at_another_baud_rate_is_not_found(config: MotorRigConfig) -> None
 
 
 def test_port_that_does_not_exist(config: MotorRigConfig) -> None:
-    with pytest.raises(MotorCommError, match="cannot open serial port /dev/nonexistent-dxl"):
+    with pytest.raises(SerialPortNotFoundError,
+                       match="serial port /dev/nonexistent-dxl does not exist") as err:
         DynamixelBus(config, port="/dev/nonexistent-dxl").connect()
+    assert isinstance(err.value, MotorCommError)
+    assert err.value.port == "/dev/nonexistent-dxl"
+
+
+def test_port_is_closed_when_setting_it_up_fails(
+    config: MotorRigConfig, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    opened: list[serial.Serial] = []
+
+    def failing_reset(self: serial.Serial) -> None:
+        opened.append(self)
+        raise OSError(5, "Input/output error")
+
+    monkeypatch.setattr(serial.Serial, "reset_input_buffer", failing_reset)
+    master, slave = os.openpty()
+    try:
+        with pytest.raises(MotorCommError, match="cannot open serial port"):
+            DynamixelBus(config, port=os.ttyname(slave)).connect()
+    finally:
+        os.close(master)
+        os.close(slave)
+    assert len(opened) == 1
+    assert not opened[0].is_open
 
 
 def test_apply_then_verify(config: MotorRigConfig, emu: EmulatorProcess) -> None:
