@@ -69,7 +69,7 @@ def test_user_errors_have_messages_not_tracebacks(tmp_path: Path) -> None:
     assert code == 1
     assert "Error:" in out and "9999" in out and "0..4095" in out and "Traceback" not in out
     code, out = run("firmware", "diff", "--port", "/dev/nonexistent-dxl")
-    assert code == 1 and "cannot open serial port /dev/nonexistent-dxl" in out
+    assert code == 1 and "serial port /dev/nonexistent-dxl does not exist" in out
     code, out = run("scan")
     assert code == 2 and "--port" in out
 
