@@ -7,12 +7,14 @@ devices), :mod:`daemon.simrig` (``--sim``), :mod:`daemon.lock`, :mod:`daemon.not
 Exit codes of ``run``: 0 the planned count is reached, or stopped by SIGTERM/SIGINT
 (resumable); 1 a run-time failure (too many consecutive failed poses, a device that
 cannot be connected, a disk error), which a supervisor may retry; 2 a usage or
-configuration error; 75 another process holds the session or the rig; 130 aborted by a
-repeated signal (the files are still readable).
+configuration error, or a device that is not there at all (the serial port does not
+exist, no camera is found: restarting will not help); 75 another process holds the
+session or the rig; 130 aborted by a repeated signal (the files are still readable).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import os
@@ -28,9 +30,12 @@ from recordings.errors import RecordingError
 
 if TYPE_CHECKING:
     from daemon.camera.base import DepthCamera
+    from daemon.camera.config import CameraConfig
     from daemon.motors.base import MotorBus
+    from daemon.motors.config import MotorRigConfig
     from daemon.schedule import ScheduleKind
     from daemon.status import StatusSnapshot
+    from recordings.rig import RigGeometry
 
 log = logging.getLogger("daemon.capture")
 
@@ -206,8 +211,37 @@ def run_cmd(  # noqa: PLR0917 - one parameter per click option
     except ConfigError as exc:
         raise ConfigClickError(str(exc)) from exc
     except (DaemonError, RecordingError) as exc:
+        if _device_absent(exc):
+            raise ConfigClickError(str(exc)) from exc
         raise click.ClickException(str(exc)) from exc
     sys.exit(result_code)
+
+
+def _device_absent(exc: BaseException) -> bool:
+    """Whether ``exc`` (or what it wraps) says a device is not there at all: the serial
+    port does not exist or no camera is found. A configuration-class failure (exit 2):
+    a supervisor restarting the daemon would fail the same way forever."""
+    from daemon.camera.errors import CameraNotFoundError
+    from daemon.motors.errors import SerialPortNotFoundError
+
+    seen: set[int] = set()
+    cur: BaseException | None = exc
+    while cur is not None and id(cur) not in seen:
+        if isinstance(cur, (CameraNotFoundError, SerialPortNotFoundError)):
+            return True
+        seen.add(id(cur))
+        cur = cur.__cause__ if cur.__cause__ is not None else cur.__context__
+    return False
+
+
+def session_geometry(motor_cfg: MotorRigConfig, camera_cfg: CameraConfig) -> RigGeometry:
+    """The rig geometry a session records: the motor config's IDs and limits, and the crop
+    the camera applies (its ``[crop] half_extent_m`` if set, else the rig's)."""
+    from daemon.rig import geometry_from_motor_config
+
+    geometry = geometry_from_motor_config(motor_cfg)
+    crop_m = camera_cfg.crop_half_extent(geometry.crop_half_extent_m)
+    return dataclasses.replace(geometry, crop_half_extent_m=crop_m)
 
 
 def _run(*, object_name: str, poses: int, seed: int, out: Path, motor_config: Path | None,
@@ -219,7 +253,7 @@ def _run(*, object_name: str, poses: int, seed: int, out: Path, motor_config: Pa
     from daemon.lock import DeviceLock, FileLock, LockHeldError, LockSet, rig_lock, session_lock
     from daemon.motors.config import load_rig_config
     from daemon.notify import SdNotifier
-    from daemon.rig import Rig, RigPolicy, geometry_from_motor_config
+    from daemon.rig import Rig, RigPolicy
     from daemon.session import (
         CaptureSession,
         SessionConfig,
@@ -233,7 +267,7 @@ def _run(*, object_name: str, poses: int, seed: int, out: Path, motor_config: Pa
     if port is not None:
         motor_cfg = motor_cfg.replace(port=port)
     camera_cfg = load_camera_config(camera_config)
-    geometry = geometry_from_motor_config(motor_cfg)
+    geometry = session_geometry(motor_cfg, camera_cfg)
     attachments = _firmware_attachments(motor_cfg.source, camera_cfg)
     try:
         cfg = SessionConfig(
