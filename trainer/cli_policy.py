@@ -281,7 +281,8 @@ def predict_cmd(*, model: Path, cloud: Path | None, yaw_ticks: float | None,
       nbv-train predict --model model.pt --cloud view.ply --yaw 2048 --pitch 1800
       nbv-train predict --model model.pt --recording recordings/mug/SESSION --capture 12
     """
-    from trainer.policy.predict import NbvPredictor, read_capture, read_cloud
+    from trainer.cloudio import read_cloud
+    from trainer.policy.predict import NbvPredictor, read_capture
 
     if (cloud is None) == (recording is None):
         raise click.UsageError("give either --cloud (with --yaw and --pitch) or --recording "

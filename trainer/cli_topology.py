@@ -10,7 +10,6 @@ from typing import Any
 
 import click
 import numpy as np
-from numpy.typing import NDArray
 
 from recordings.errors import RecordingError
 from trainer.cli_tur import view_store_config, view_store_options
@@ -45,31 +44,6 @@ radii_option = click.option(
 )
 
 
-def read_cloud(path: Path) -> NDArray[np.float64]:
-    """An (N, 3) cloud from .npy, .ply or .pcd (as stored, no filtering)."""
-    suffix = path.suffix.lower()
-    if suffix == ".npy":
-        try:
-            arr = np.load(path, allow_pickle=False)
-        except (OSError, ValueError) as exc:
-            raise click.ClickException(f"cannot read {path}: {exc}") from exc
-        return np.asarray(arr)
-    if suffix in (".ply", ".pcd"):
-        import open3d as o3d
-
-        pcd = o3d.io.read_point_cloud(path)
-        pts = np.asarray(pcd.points, dtype=np.float64)
-        if len(pts) == 0 and path.stat().st_size > 0 and not _declares_no_points(path):
-            raise click.ClickException(f"cannot read a point cloud from {path}")
-        return pts
-    raise click.ClickException(f"{path}: unknown cloud format {suffix!r} (use .npy, .ply or .pcd)")
-
-
-def _declares_no_points(path: Path) -> bool:
-    head = path.read_bytes()[:2048].decode("ascii", errors="replace")
-    return "element vertex 0\n" in head or "POINTS 0\n" in head
-
-
 @click.command("betti")
 @click.argument("cloud", type=click.Path(exists=True, dir_okay=False, path_type=Path))
 @radii_option
@@ -92,10 +66,14 @@ def betti_command(
 
     CLOUD is a .ply, .pcd or .npy (N x 3, metres) file, evaluated exactly as given.
     """
+    from trainer.cloudio import read_cloud
     from trainer.hashtable.tasks import warm_up
     from trainer.topology import compute_betti, topological_value
 
-    pts = read_cloud(cloud)
+    try:
+        pts = read_cloud(cloud)
+    except TrainerError as exc:
+        raise click.ClickException(str(exc)) from exc
     n_read = int(pts.shape[0]) if pts.ndim >= 1 else 0
     try:
         if voxel_m is not None:

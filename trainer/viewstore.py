@@ -579,6 +579,11 @@ def build_views(cfg: ViewStoreConfig) -> BuildReport:
     """Bring the store up to date for the configured objects; report what was done."""
     store = cfg.resolved_store_dir
     sessions = _sessions(cfg.recordings)
+    if not sessions:
+        dirs = ", ".join(map(str, cfg.recordings)) or "(none given)"
+        raise DataError(
+            f"no recordings under {dirs} (expected DIR/<object>/<session>/segment-*.mcap)"
+        )
     names = list(cfg.objects) if cfg.objects is not None else sorted(sessions)
     missing = [n for n in names if n not in sessions]
     if missing:

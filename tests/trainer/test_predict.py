@@ -67,8 +67,8 @@ def test_checkpoint_round_trips_into_the_predictor(
         yaw_t, pitch_t = GRID.centre_ticks(s)
         b = states.betti[i].astype(int)
         v = p.values(b[:, 0].tolist(), b[:, 1].tolist(), yaw_t, pitch_t)
-        # bucket centre ticks are rounded: the pose features differ by < 1 tick
-        np.testing.assert_allclose(v, expected[i], rtol=1e-3, atol=1e-3 * np.abs(v).max())
+        # the pose inputs are the bucket centre's angles, as in training
+        np.testing.assert_allclose(v, expected[i], rtol=1e-5, atol=1e-5 * np.abs(v).max())
         pred = p.predict_from_betti(b[:, 0].tolist(), b[:, 1].tolist(), yaw_t, pitch_t, top_k=5)
         assert pred.initial_action == s
         assert len(pred.ranked) == 5 and pred.alternatives == pred.ranked[1:]
@@ -150,14 +150,15 @@ def test_predict_errors(trained: tuple[Path, dict[str, ObjectTable]], tmp_path: 
         NbvPredictor.load(tmp_path / "none.pt")
     bad = tmp_path / "bad.pt"
     bad.write_bytes(b"not a checkpoint")
-    with pytest.raises(DataError, match="not a policy checkpoint"):
+    with pytest.raises(DataError, match="is not a topo-nbv policy checkpoint \\(not a torch"):
         NbvPredictor.load(bad)
 
 
 def test_predict_with_the_topology_engine(
     trained: tuple[Path, dict[str, ObjectTable]],
 ) -> None:
-    topology = pytest.importorskip("trainer.topology")
+    from trainer import topology
+
     model, _ = trained
     p = NbvPredictor.load(model)  # the default: trainer.topology.compute_betti
     rng = np.random.default_rng(1)
@@ -211,26 +212,22 @@ def test_cli_predict_from_a_cloud_and_a_recording(
     assert res.exit_code != 0 and "no complete capture with index 99" in res.output
 
 
-def test_read_cloud_formats(tmp_path: Path) -> None:
-    from trainer.policy.predict import read_cloud
-
-    pts = np.array([[0.0, 0.1, 0.2], [0.3, 0.4, 0.5], [-0.1, 0.0, 0.05]])
-    ply = tmp_path / "c.ply"
-    ply.write_text(
-        "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\n"
-        "property float z\nend_header\n" + "\n".join(" ".join(map(str, p)) for p in pts) + "\n"
-    )
-    np.testing.assert_allclose(read_cloud(ply), pts, atol=1e-7)
-    npy = tmp_path / "c.npy"
-    np.save(npy, pts)
-    np.testing.assert_array_equal(read_cloud(npy), pts)
-    with pytest.raises(DataError, match="unsupported cloud format"):
-        read_cloud(_touch(tmp_path / "c.xyz"))
-    np.save(tmp_path / "bad.npy", np.zeros((4, 2)))
-    with pytest.raises(DataError, match=r"\(N, 3\)"):
-        read_cloud(tmp_path / "bad.npy")
-
-
-def _touch(p: Path) -> Path:
-    p.write_text("")
-    return p
+def test_poses_in_one_bucket_predict_alike(
+    trained: tuple[Path, dict[str, ObjectTable]],
+) -> None:
+    """Training encodes the bucket centre's pose, so prediction must too: two read-back
+    poses inside one bucket with the same Betti numbers give the same prediction."""
+    model, _ = trained
+    p = NbvPredictor.load(model)
+    b0, b1 = [30, 20, 10], [2, 4, 6]
+    action = 57
+    yc, pc = GRID.centre_ticks(action)
+    poses = [(yc, pc), (yc + 7, pc - 5), (yc - 9, pc + 6)]
+    assert {GRID.bucket_of(y, q) for y, q in poses} == {action}
+    values = [p.values(b0, b1, y, q) for y, q in poses]
+    for v in values[1:]:
+        np.testing.assert_array_equal(v, values[0])
+    preds = [p.predict_from_betti(b0, b1, y, q, top_k=5) for y, q in poses]
+    assert all(pr.ranked == preds[0].ranked for pr in preds[1:])
+    other = p.values(b0, b1, *GRID.centre_ticks(action + 1))
+    assert not np.array_equal(other, values[0])  # the pose does reach the network

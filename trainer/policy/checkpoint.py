@@ -6,6 +6,7 @@ Saved with :func:`torch.save` from plain types and tensors only, and loaded with
 
 from __future__ import annotations
 
+import logging
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -16,6 +17,8 @@ from trainer.errors import DataError
 from trainer.policy.config import TrainConfig
 from trainer.policy.dataset import Normalisation
 from trainer.policy.network import PolicyNetwork
+
+log = logging.getLogger(__name__)
 
 CHECKPOINT_FORMAT = 1
 
@@ -96,7 +99,11 @@ class Checkpoint:
         try:
             d = torch.load(path, map_location="cpu", weights_only=True)
         except Exception as exc:  # torch raises many kinds on a foreign file
-            raise DataError(f"{path} is not a policy checkpoint: {exc}") from exc
+            # torch's own text ("... 105", an opcode number) means nothing to the user
+            log.debug("torch.load(%s) failed", path, exc_info=True)
+            raise DataError(
+                f"{path} is not a topo-nbv policy checkpoint (not a torch checkpoint file)"
+            ) from exc
         if not isinstance(d, dict) or d.get("format") != CHECKPOINT_FORMAT:
             fmt = d.get("format") if isinstance(d, dict) else None
             raise DataError(f"{path}: unsupported checkpoint format {fmt!r}")

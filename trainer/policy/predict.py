@@ -164,7 +164,21 @@ class NbvPredictor:
 
     def values(self, beta0: Sequence[int], beta1: Sequence[int], yaw_ticks: float,
                pitch_ticks: float) -> NDArray[np.float64]:
-        """(A,) predicted reward of every action, in reward units."""
+        """(A,) predicted reward of every action, in reward units.
+
+        The pose inputs are the centre angles of the bucket the initial view falls in
+        (``grid.centre_angles_rad``), not the read-back angles: the network was trained on
+        table states whose pose is their bucket's centre
+        (:func:`trainer.policy.dataset.encode_states`), so two poses in one bucket with
+        the same Betti numbers get the same prediction.
+        """
+        initial = self.grid.bucket_of(yaw_ticks, pitch_ticks)
+        if initial is None:
+            ax = self.grid.pitch_axis
+            raise ConfigError(
+                f"pitch {pitch_ticks} ticks is outside the pitch limits "
+                f"{ax.min_ticks}..{ax.max_ticks}"
+            )
         R = len(self.radii_m)
         if len(beta0) != R or len(beta1) != R:
             raise DataError(
@@ -172,8 +186,9 @@ class NbvPredictor:
                 f"{len(beta1)}"
             )
         betti = np.stack([np.asarray(beta0, float), np.asarray(beta1, float)], axis=-1)[None]
-        yaw = np.array([self.grid.yaw_axis.angle_rad(yaw_ticks)])
-        pitch = np.array([self.grid.pitch_axis.angle_rad(pitch_ticks)])
+        yaw_c, pitch_c = self.grid.centre_angles_rad(initial)
+        yaw = np.array([yaw_c], dtype=np.float64)
+        pitch = np.array([pitch_c], dtype=np.float64)
         x = encode(betti, yaw, pitch, grid=self.grid, cfg=self.config.observation,
                    norm=self.checkpoint.normalisation)
         with torch.inference_mode():
@@ -237,26 +252,6 @@ class NbvPredictor:
 
 
 # --------------------------------------------------------------------------- inputs
-def read_cloud(path: Path) -> NDArray[np.float64]:
-    """An (N, 3) cloud from .npy, .ply or .pcd (the latter two with open3d)."""
-    if not path.is_file():
-        raise DataError(f"cloud file {path} does not exist")
-    suffix = path.suffix.lower()
-    if suffix == ".npy":
-        pts = np.load(path, allow_pickle=False)
-    elif suffix in (".ply", ".pcd"):
-        import open3d as o3d
-
-        pcd = o3d.io.read_point_cloud(path)
-        pts = np.asarray(pcd.points)
-    else:
-        raise DataError(f"{path}: unsupported cloud format {suffix!r} (use .ply, .pcd or .npy)")
-    pts = np.asarray(pts, dtype=np.float64)
-    if pts.ndim != 2 or pts.shape[1] != 3 or pts.shape[0] == 0:
-        raise DataError(f"{path}: expected a non-empty (N, 3) cloud, got shape {pts.shape}")
-    return pts
-
-
 @dataclass(frozen=True)
 class CaptureInput:
     """The initial view taken from a recording."""

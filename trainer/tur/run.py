@@ -35,18 +35,27 @@ log = logging.getLogger(__name__)
 _PAIR = re.compile(r"^\s*(-?\d+)\s*,\s*(-?\d+)\s*$")
 
 
-def parse_view(text: str, grid: ActionGrid) -> int:
-    """A view name (``Y,P`` bucket indices, ``a:N`` action, ``t:YAW,PITCH`` ticks) ->
-    action index. Raises :class:`ConfigError` naming the bad value."""
+@dataclass(frozen=True)
+class ViewSpec:
+    """A parsed view name, before it is checked against a grid: ``kind`` is ``"bucket"``
+    (``a``, ``b`` = yaw, pitch bucket indices), ``"action"`` (``a``) or ``"ticks"``
+    (``a``, ``b`` = yaw, pitch encoder ticks)."""
+
+    text: str
+    kind: str
+    a: int
+    b: int = 0
+
+
+def parse_view_syntax(text: str) -> ViewSpec:
+    """The syntax of a view name (``Y,P``, ``a:N`` or ``t:YAW,PITCH``), no grid needed:
+    checked before any recording is read. Raises :class:`ConfigError` naming the value."""
     t = text.strip()
     if t.startswith("a:"):
         try:
-            action = int(t[2:])
+            return ViewSpec(text, "action", int(t[2:]))
         except ValueError:
             raise ConfigError(f"view {text!r}: expected a:N with an integer N") from None
-        if not 0 <= action < grid.n_actions:
-            raise ConfigError(f"view {text!r}: action outside 0..{grid.n_actions - 1}")
-        return action
     ticks = t.startswith("t:")
     m = _PAIR.match(t[2:] if ticks else t)
     if m is None:
@@ -54,8 +63,17 @@ def parse_view(text: str, grid: ActionGrid) -> int:
             f"view {text!r}: expected Y,P (bucket indices), a:N (action) or "
             f"t:YAW,PITCH (encoder ticks)"
         )
-    a, b = int(m.group(1)), int(m.group(2))
-    if ticks:
+    return ViewSpec(text, "ticks" if ticks else "bucket", int(m.group(1)), int(m.group(2)))
+
+
+def resolve_view(spec: ViewSpec, grid: ActionGrid) -> int:
+    """The action index of a parsed view on ``grid`` (ranges checked here)."""
+    text, a, b = spec.text, spec.a, spec.b
+    if spec.kind == "action":
+        if not 0 <= a < grid.n_actions:
+            raise ConfigError(f"view {text!r}: action outside 0..{grid.n_actions - 1}")
+        return a
+    if spec.kind == "ticks":
         bucket = grid.bucket_of(a, b)
         if bucket is None:
             lo, hi = grid.pitch_axis.min_ticks, grid.pitch_axis.max_ticks
@@ -66,6 +84,12 @@ def parse_view(text: str, grid: ActionGrid) -> int:
             f"view {text!r}: bucket outside 0..{grid.n_yaw - 1}, 0..{grid.n_pitch - 1}"
         )
     return grid.index(a, b)
+
+
+def parse_view(text: str, grid: ActionGrid) -> int:
+    """A view name (``Y,P`` bucket indices, ``a:N`` action, ``t:YAW,PITCH`` ticks) ->
+    action index. Raises :class:`ConfigError` naming the bad value."""
+    return resolve_view(parse_view_syntax(text), grid)
 
 
 @dataclass(frozen=True)
@@ -85,6 +109,8 @@ class TurRunConfig:
     def __post_init__(self) -> None:
         if not self.views:
             raise ConfigError("no views given (--views Y,P ...)")
+        for v in self.views:  # syntax now, before any ingest; ranges need the grid
+            parse_view_syntax(v)
 
     @property
     def preview_path(self) -> Path | None:
