@@ -35,11 +35,14 @@ def objects_cmd(as_json: bool) -> None:
     click.echo(f"{len(specs)} objects, {n_held} held out for evaluation on unseen shapes")
 
 
-def _ticks(axis_name: str) -> click.ParamType:
-    from recordings.rig import RigGeometry
-
-    axis = getattr(RigGeometry(), axis_name)
-    return click.IntRange(axis.min_ticks, axis.max_ticks)
+def _pose_ticks(value: int | None, lo: int, hi: int, option: str) -> int:
+    """``value`` (default 2048, else the middle of the range) within ``lo..hi``."""
+    if value is None:
+        return 2048 if lo <= 2048 <= hi else (lo + hi) // 2
+    if not lo <= value <= hi:
+        raise click.BadParameter(f"{value} is outside the configured limits {lo}..{hi} "
+                                 "(motor config)", param_hint=option)
+    return value
 
 
 @click.command("snapshot")
@@ -49,16 +52,20 @@ def _ticks(axis_name: str) -> click.ParamType:
 @click.option("--object", "object_name", metavar="NAME",
               help="Catalogue object to render (--sim; see `nbv-capture objects`); with the "
                    "real camera only a label in the PLY header.")
-@click.option("--yaw", type=_ticks("yaw"), default=None, metavar="TICKS",
-              help="Yaw encoder ticks, 0..4095 (--sim; default 2048).")
-@click.option("--pitch", type=_ticks("pitch"), default=None, metavar="TICKS",
-              help="Pitch encoder ticks, 1024..3072 (--sim; default 2048).")
+@click.option("--yaw", type=int, default=None, metavar="TICKS",
+              help="Yaw encoder ticks within the configured limits (--sim; default 2048).")
+@click.option("--pitch", type=int, default=None, metavar="TICKS",
+              help="Pitch encoder ticks within the configured limits (--sim; default 2048).")
 @click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path),
               required=True, help="Cloud to write (.ply, camera frame, metres).")
 @click.option("--preview", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="PNG preview of the depth frame (default: OUTPUT with .png).")
 @click.option("--config", "config_path", type=click.Path(exists=True, dir_okay=False,
               path_type=Path), default=None, help="Camera TOML (default: shipped d415.toml).")
+@click.option("--motor-config", type=click.Path(exists=True, dir_okay=False, path_type=Path),
+              default=None, envvar="NBV_CAPTURE_MOTOR_CONFIG", show_envvar=True,
+              help="Motor rig TOML: motor IDs and position limits of the geometry "
+                   "(default: the shipped firmware_config/motors/rig.toml).")
 @click.option("--seed", type=int, default=0, show_default=True,
               help="Seed of the simulated noise and pose error.")
 @click.option("--serial", default=None, help="Real camera serial number (default: first).")
@@ -66,8 +73,9 @@ def _ticks(axis_name: str) -> click.ParamType:
               default=None, help="Play a recorded .db3 file through the real camera driver.")
 def snapshot_cmd(  # noqa: PLR0917 - one parameter per click option
         sim: bool, object_name: str | None, yaw: int | None, pitch: int | None,
-                 output: Path, preview: Path | None, config_path: Path | None, seed: int,
-                 serial: str | None, playback: Path | None) -> None:
+                 output: Path, preview: Path | None, config_path: Path | None,
+                 motor_config: Path | None, seed: int, serial: str | None,
+                 playback: Path | None) -> None:
     """Grab one depth frame and write its cropped cloud (PLY) and a depth preview (PNG).
 
     \b
@@ -77,7 +85,8 @@ def snapshot_cmd(  # noqa: PLR0917 - one parameter per click option
     from daemon.camera.config import load_camera_config
     from daemon.camera.driver import CameraDriver
     from daemon.camera.export import write_depth_png, write_ply
-    from recordings.rig import RigGeometry
+    from daemon.motors.config import load_rig_config
+    from daemon.rig import geometry_from_motor_config
 
     if sim:
         if object_name is None:
@@ -90,11 +99,11 @@ def snapshot_cmd(  # noqa: PLR0917 - one parameter per click option
     if output.suffix.lower() != ".ply":
         raise click.BadParameter(f"{output} must end in .ply", param_hint="-o/--output")
     preview = preview or output.with_suffix(".png")
-    rig = RigGeometry()
-    yaw_t = 2048 if yaw is None else yaw
-    pitch_t = 2048 if pitch is None else pitch
     camera: CameraDriver
     try:
+        rig = geometry_from_motor_config(load_rig_config(motor_config))
+        yaw_t = _pose_ticks(yaw, rig.yaw.min_ticks, rig.yaw.max_ticks, "--yaw")
+        pitch_t = _pose_ticks(pitch, rig.pitch.min_ticks, rig.pitch.max_ticks, "--pitch")
         config = load_camera_config(config_path)
         if sim:
             from daemon.camera.sim import SimCamera

@@ -12,6 +12,7 @@ from click.testing import CliRunner
 from daemon.camera.export import read_ply_points
 from daemon.camera.realsense import list_serials
 from daemon.cli import main
+from daemon.motors.config import DEFAULT_RIG_CONFIG
 from daemon.sim.objects import catalogue
 from recordings.rig import RigGeometry
 
@@ -57,7 +58,8 @@ def test_snapshot_sim_writes_cloud_and_preview(tmp_path: Path) -> None:
     (["--sim", "--object", "teapot"], "unknown object 'teapot'"),
     (["--sim"], "needs --object"),
     (["--yaw", "100"], "--yaw/--pitch need --sim"),
-    (["--sim", "--object", "gear", "--pitch", "100"], "100 is not in the range 1024<=x<=3072"),
+    (["--sim", "--object", "gear", "--pitch", "100"],
+     "100 is outside the configured limits 1024..3072"),
     (["--sim", "--object", "gear", "--serial", "1"], "for the real camera"),
 ])
 def test_snapshot_user_errors_are_messages(tmp_path: Path, args: list[str],
@@ -66,6 +68,19 @@ def test_snapshot_user_errors_are_messages(tmp_path: Path, args: list[str],
     assert code != 0
     assert match in text
     assert not (tmp_path / "c.ply").exists()
+
+
+def test_snapshot_uses_the_configured_motor_limits(tmp_path: Path) -> None:
+    rig_toml = tmp_path / "rig.toml"
+    rig_toml.write_text(DEFAULT_RIG_CONFIG.read_text(encoding="utf-8").replace(
+        "max_position_limit = 3072", "max_position_limit = 2500"), encoding="utf-8")
+    code, text = _run("snapshot", "--sim", "--object", "gear", "--pitch", "2800",
+                      "--motor-config", str(rig_toml), "-o", str(tmp_path / "c.ply"))
+    assert code == 2 and "2800 is outside the configured limits 1024..2500" in text
+    assert not (tmp_path / "c.ply").exists()
+    code, text = _run("snapshot", "--help")
+    assert code == 0 and "within the configured limits" in text
+    assert "4095" not in text and "3072" not in text
 
 
 def test_snapshot_output_must_be_ply(tmp_path: Path) -> None:
