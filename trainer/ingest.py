@@ -374,7 +374,9 @@ def ingest(
             )
         by_object = {o: by_object[o] for o in dict.fromkeys(objects)}
     out: dict[str, ViewIndex] = {}
-    with tqdm(desc="ingest", unit="capture", disable=not cfg.progress, leave=False) as bar:
+    # disable=None: the bar is drawn on a terminal only (logs stay free of redraws)
+    bar_off = None if cfg.progress else True
+    with tqdm(desc="ingest", unit="capture", disable=bar_off, leave=False) as bar:
         for name, sessions in by_object.items():
             first = open_session(sessions[0][1]).meta.rig
             grid = ActionGrid(n_yaw=cfg.n_yaw, n_pitch=cfg.n_pitch, rig=first)

@@ -277,4 +277,6 @@ def _progress(total: int, enabled: bool, what: str) -> Any:
         return None
     from tqdm import tqdm
 
-    return tqdm(total=total, unit="eval", desc="betti", dynamic_ncols=True, postfix=what)
+    # disable=None: drawn on a terminal only, so logs and pipes stay free of bar redraws
+    return tqdm(total=total, unit="eval", desc="betti", dynamic_ncols=True, postfix=what,
+                disable=None)

@@ -262,7 +262,8 @@ def evaluate(
     split_idx = _split_indices(states, ck)
     reports: list[SplitReport] = []
     chosen_by_split: dict[str, tuple[NDArray[np.int64], NDArray[np.int64]]] = {}
-    for name in tqdm(cfg.splits, desc="evaluate", unit="split", disable=not cfg.show_progress):
+    bar_off = None if cfg.show_progress else True  # None: drawn on a terminal only
+    for name in tqdm(cfg.splits, desc="evaluate", unit="split", disable=bar_off):
         idx = split_idx[name]
         if cfg.max_states_per_split is not None and idx.size > cfg.max_states_per_split:
             idx = np.sort(rng.choice(idx, cfg.max_states_per_split, replace=False))

@@ -356,7 +356,7 @@ def train(
             total=cfg.cycles,
             desc=f"train ({cfg.mode})",
             unit="cycle",
-            disable=not cfg.show_progress,
+            disable=None if cfg.show_progress else True,
         )
         saved = done
         snapshot: Checkpoint | None = None  # the state at the last cycle boundary

@@ -232,7 +232,7 @@ class MultiviewResult:
 def _progress(total: int, desc: str, enabled: bool) -> Any:
     from tqdm import tqdm
 
-    return tqdm(total=total, desc=desc, unit="reg", disable=not enabled, leave=False)
+    return tqdm(total=total, desc=desc, unit="reg", disable=None if enabled else True, leave=False)
 
 
 def _within_bounds(X: NDArray[np.float64], cfg: RegistrationConfig) -> str:
