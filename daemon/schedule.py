@@ -33,6 +33,7 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 from daemon.errors import ConfigError
+from recordings.poses import BucketGrid
 from recordings.rig import RigGeometry
 
 GENERATOR_NAME = "blake2b-counter-v1"
@@ -100,24 +101,22 @@ class PoseSpace:
         return self.n_yaw * self.n_pitch
 
     # --------------------------------------------------------------- bucketing
+    def buckets(self) -> BucketGrid:
+        """The shared bucket arithmetic (recordings.poses.BucketGrid) over these ranges."""
+        return BucketGrid(self.yaw_min_ticks, self.ticks_per_rev, self.pitch_min_ticks,
+                          self.pitch_max_ticks, self.n_yaw, self.n_pitch)
+
     def yaw_bucket(self, yaw_ticks: int) -> int:
         """Yaw bucket by angle: equal arcs of the full turn, starting at the yaw minimum."""
-        rel = (yaw_ticks - self.yaw_min_ticks) % self.ticks_per_rev
-        return min(rel * self.n_yaw // self.ticks_per_rev, self.n_yaw - 1)
+        return self.buckets().yaw_bucket(yaw_ticks)
 
     def pitch_bucket(self, pitch_ticks: int) -> int | None:
         """Pitch bucket: equal intervals of the limits; None outside the limits."""
-        if not self.pitch_min_ticks <= pitch_ticks <= self.pitch_max_ticks:
-            return None
-        span = self.pitch_max_ticks - self.pitch_min_ticks
-        return min((pitch_ticks - self.pitch_min_ticks) * self.n_pitch // span, self.n_pitch - 1)
+        return self.buckets().pitch_bucket(pitch_ticks)
 
     def bucket_of(self, yaw_ticks: int, pitch_ticks: int) -> int | None:
         """Yaw-major bucket index ``n_pitch * yaw_bucket + pitch_bucket`` (None: off limits)."""
-        pj = self.pitch_bucket(pitch_ticks)
-        if pj is None:
-            return None
-        return self.n_pitch * self.yaw_bucket(yaw_ticks) + pj
+        return self.buckets().bucket_of(yaw_ticks, pitch_ticks)
 
     def yaw_bucket_ticks(self, yi: int) -> tuple[int, int]:
         """Inclusive goal-tick range of yaw bucket ``yi`` inside the yaw motor range.

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from recordings.poses import BucketGrid
 from recordings.rig import AxisConvention, RigGeometry
 from trainer.errors import ConfigError
 
@@ -56,26 +57,21 @@ class ActionGrid:
     def _yaw_start_rad(self) -> float:
         return self.yaw_axis.angle_rad(self.yaw_axis.min_ticks)
 
+    def _buckets(self) -> BucketGrid:
+        """The shared bucket arithmetic (recordings.poses.BucketGrid)."""
+        return BucketGrid.from_rig(self.rig, self.n_yaw, self.n_pitch)
+
     def yaw_bucket(self, yaw_ticks: float) -> int:
         """Bucket of a yaw reading, by angle (wraps around the full turn)."""
-        rel = (self.yaw_axis.angle_rad(yaw_ticks) - self._yaw_start_rad()) % (2 * math.pi)
-        return min(int(rel / (2 * math.pi) * self.n_yaw), self.n_yaw - 1)
+        return self._buckets().yaw_bucket(yaw_ticks)
 
     def pitch_bucket(self, pitch_ticks: float) -> int | None:
         """Bucket of a pitch reading within its limits; None outside them."""
-        lo = self.pitch_axis.angle_rad(self.pitch_axis.min_ticks)
-        hi = self.pitch_axis.angle_rad(self.pitch_axis.max_ticks)
-        angle = self.pitch_axis.angle_rad(pitch_ticks)
-        if angle < lo or angle > hi:
-            return None
-        return min(int((angle - lo) / (hi - lo) * self.n_pitch), self.n_pitch - 1)
+        return self._buckets().pitch_bucket(pitch_ticks)
 
     def bucket_of(self, yaw_ticks: float, pitch_ticks: float) -> int | None:
         """Action index of a pose, or None when the pitch is outside its limits."""
-        pj = self.pitch_bucket(pitch_ticks)
-        if pj is None:
-            return None
-        return self.index(self.yaw_bucket(yaw_ticks), pj)
+        return self._buckets().bucket_of(yaw_ticks, pitch_ticks)
 
     def centre_angles_rad(self, action: int) -> tuple[float, float]:
         """(yaw, pitch) angle of a bucket's centre, radians (axis angle, unsigned)."""
