@@ -274,19 +274,7 @@ def compute_betti(
     :class:`~trainer.errors.DataError`) for a wrongly shaped or non-finite cloud and
     :class:`~trainer.errors.ConfigError` for bad radii.
     """
-    pts, radii = _prepare(points_m, radii_m)
-    n = int(pts.shape[0])
-    if n == 0:
-        zeros = tuple(0 for _ in radii)
-        return BettiNumbers(radii_m=radii, beta0=zeros, beta1=zeros, n_points=0)
-    edges = build_edges(pts, radii)
-    b0, b1 = _betti_kernel(n, edges.lo, edges.hi, edges.starts, len(radii), False)
-    return BettiNumbers(
-        radii_m=radii,
-        beta0=tuple(int(v) for v in b0),
-        beta1=tuple(int(v) for v in b1),
-        n_points=n,
-    )
+    return _compute(points_m, radii_m, per_radius=False)
 
 
 def compute_betti_per_radius(
@@ -294,13 +282,19 @@ def compute_betti_per_radius(
 ) -> BettiNumbers:
     """The same numbers, each radius computed from scratch (a cross-check of the
     incremental elimination of :func:`compute_betti`; slower)."""
+    return _compute(points_m, radii_m, per_radius=True)
+
+
+def _compute(points_m: ArrayLike, radii_m: Sequence[float], *, per_radius: bool) -> BettiNumbers:
+    """Shared body of :func:`compute_betti` (incremental over the radii) and
+    :func:`compute_betti_per_radius` (each radius from scratch)."""
     pts, radii = _prepare(points_m, radii_m)
     n = int(pts.shape[0])
     if n == 0:
         zeros = tuple(0 for _ in radii)
         return BettiNumbers(radii_m=radii, beta0=zeros, beta1=zeros, n_points=0)
     edges = build_edges(pts, radii)
-    b0, b1 = _betti_kernel(n, edges.lo, edges.hi, edges.starts, len(radii), True)
+    b0, b1 = _betti_kernel(n, edges.lo, edges.hi, edges.starts, len(radii), per_radius)
     return BettiNumbers(
         radii_m=radii,
         beta0=tuple(int(v) for v in b0),
