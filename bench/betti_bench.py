@@ -2,25 +2,32 @@
 float64), giotto-ph (if installed) and the pair-enumeration bound, side by side.
 
 Clouds: noisy torus surfaces (~1 mm spacing, 0.5 mm noise) of 5k, 20k, 50k and 100k
-points, and unions of two simulated views (TUR's D415 model looking at the block with a
-hole, object frame, 0.5 mm voxel filter: the view store's defaults), neighbouring
-(overlapping) and 90 degrees apart, at stride 2 (every second pixel, ~8.5k points per
-view) and at the full resolution (~33k per view).
+points, and unions of two simulated views at the default settings (``bench/simviews.py``:
+a catalogue object, default the bunny, seen by the simulated D415 at the shipped
+1280 x 720 camera config, +-0.1 m crop, placed with the simulator's true pose, 0.5 mm
+voxel filter: the view store's default), from the bucket centres of the 20 x 10 grid:
+neighbouring buckets (overlapping) and buckets 90 degrees of yaw apart. The rendered
+views are cached (see ``bench/simviews.py``).
 
 Every method runs in a forked child (so its peak memory is its own): median time of a
 few runs, peak RSS increase. ripser.py is skipped where its predicted time exceeds
 ``--ripser-limit`` seconds (said so). The bound: KD-tree pairs within 4 mm plus their
 lengths (no exact method can do less). Agreement: identical Betti numbers.
 
-    .venv/bin/python bench/betti_bench.py [--quick] [--reps N]
+    .venv/bin/python bench/betti_bench.py [--quick] [--reps N] [--object NAME ...]
+        [--camera-config FILE] [--no-cache]
+
+``--quick``: the 5k and 20k tori and the 90-degree union only, 3 runs (about 30 s).
 """
 
 from __future__ import annotations
 
 import argparse
 import multiprocessing as mp
+import os
 import resource
 import statistics
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -30,6 +37,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 from scipy.sparse import coo_matrix
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # for bench.simviews
 
 from trainer.topology import DEFAULT_RADII_M, BettiNumbers, compute_betti
 from trainer.topology.edges import as_points, candidate_pairs, edge_lengths, edge_levels
@@ -97,45 +106,60 @@ def giotto(pts: NDArray[np.float64]) -> BettiNumbers:
                         tuple(count(dgms[1], r) for r in R), n)
 
 
-def view_unions(stride: int, seed: int) -> list[tuple[str, NDArray[np.float64]]]:
+def view_unions(names: list[str], camera_config: Path | None, cache: bool, seed: int,
+                near: bool = True) -> list[tuple[str, NDArray[np.float64]]]:
+    """Two unions per object: views of neighbouring buckets (unless ``near`` is False),
+    and 90 degrees of yaw apart."""
+    from bench.simviews import SimViewsConfig, load_views
     from trainer.actions import ActionGrid
-    from trainer.tur.synthetic import PinholeCamera, SyntheticRig, block_with_hole
-    from trainer.tur.transform import apply
-    from trainer.tur.union import UnionConfig, filter_cloud
 
     grid = ActionGrid()
-    scene = SyntheticRig(block_with_hole(), camera=PinholeCamera(stride=stride))
-    rng = np.random.default_rng(seed)
-
-    def view(a: int) -> NDArray[np.float64]:
-        yaw, pitch = grid.centre_ticks(a)
-        cam = scene.render(yaw, pitch, rng).astype(np.float64)
-        return np.asarray(
-            filter_cloud(apply(scene.rig.object_from_camera(yaw, pitch), cam), UnionConfig()),
-            dtype=np.float64,
-        )
-
-    a, b, c = view(grid.index(0, 5)), view(grid.index(1, 5)), view(grid.index(5, 5))
-    return [
-        (f"views s{stride} near", np.concatenate([a, b])),
-        (f"views s{stride} 90deg", np.concatenate([a, c])),
-    ]
+    a, b, c = grid.index(0, 5), grid.index(1, 5), grid.index(5, 5)
+    out = []
+    for name in names:
+        views = load_views(SimViewsConfig(name, grid.n_yaw, grid.n_pitch, actions=(a, b, c),
+                                          camera_config=camera_config, seed=seed),
+                           cache=cache)
+        print(views.describe())
+        missing = [x for x in (a, b, c) if x not in views.clouds]
+        if missing:
+            print(f"  ({name}: buckets {missing} saw nothing; its unions are left out)")
+            continue
+        va, vb, vc = (np.asarray(views.clouds[x], dtype=np.float64) for x in (a, b, c))
+        if near:
+            out.append((f"{name[:9]} near", np.concatenate([va, vb])))
+        out.append((f"{name[:9]} 90deg", np.concatenate([va, vc])))
+    return out
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--quick", action="store_true", help="5k and 20k tori, stride-4 views")
+    ap.add_argument("--quick", action="store_true",
+                    help="5k and 20k tori, the 90-degree view union only")
     ap.add_argument("--reps", type=int, default=None, help="runs per method [5; quick 3]")
     ap.add_argument("--ripser-limit", type=float, default=60.0,
                     help="skip ripser.py where predicted slower than this (s)")
+    ap.add_argument("--object", action="append", default=None, metavar="NAME",
+                    help="catalogue object of the view unions (repeatable) [bunny]")
+    ap.add_argument("--camera-config", type=Path, default=None, metavar="FILE",
+                    help="camera TOML of the views [firmware_config/camera/d415.toml]")
+    ap.add_argument("--no-cache", action="store_true", help="render the views, no cache")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
+    from daemon.sim.objects import object_names
+
+    names = args.object or ["bunny"]
+    unknown = [n for n in names if n not in object_names()]
+    if unknown:
+        ap.error(f"unknown object(s) {unknown}; catalogue: {', '.join(object_names())}")
+    if args.camera_config is not None and not args.camera_config.is_file():
+        ap.error(f"--camera-config {args.camera_config} is not a file")
     reps = args.reps or (3 if args.quick else 5)
     rng = np.random.default_rng(args.seed)
     sizes = (5_000, 20_000) if args.quick else (5_000, 20_000, 50_000, 100_000)
     clouds = [(f"torus {n // 1000}k", torus_cloud(n, rng, 1e-3, 5e-4)) for n in sizes]
-    for stride in (4,) if args.quick else (2, 1):
-        clouds += view_unions(stride, args.seed)
+    clouds += view_unions(names, args.camera_config, not args.no_cache, args.seed,
+                          near=not args.quick)
     try:
         import gph  # noqa: F401
 
@@ -145,7 +169,9 @@ def main() -> None:
     compute_betti(np.zeros((4, 3)))  # compile / load the kernels before forking
 
     print(f"radii {R} m; {reps} runs per method (ripser.py / giotto-ph: "
-          f"{max(1, reps // 2)}); giotto-ph {'2 threads' if have_gph else 'not installed'}")
+          f"{max(1, reps // 2)}); giotto-ph {'2 threads' if have_gph else 'not installed'}; "
+          f"load average {', '.join(f'{v:.2f}' for v in os.getloadavg())} "
+          f"({os.cpu_count()} CPUs)")
     head = (f"{'cloud':<18} {'points':>7} {'edges':>8} {'engine_s':>9} {'ripser_s':>9} "
             f"{'gph_s':>7} {'bound_s':>8} {'rip/eng':>8} {'gph/eng':>8} {'eng/bnd':>8} "
             f"{'eng_MB':>7} {'rip_MB':>7} agree")
@@ -189,6 +215,7 @@ def main() -> None:
             notes.append(f"{name}: beta0 {b.beta0}, beta1 {b.beta1}")
     for n in notes:
         print("  " + n)
+    print(f"load average at the end: {', '.join(f'{v:.2f}' for v in os.getloadavg())}")
 
 
 if __name__ == "__main__":
