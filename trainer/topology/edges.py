@@ -204,7 +204,7 @@ def build_edges(points: NDArray[np.float64], radii_m: tuple[float, ...]) -> Edge
     n = int(points.shape[0])
     q = cell_coordinates(points, radii_m[-1]) if n else None
     if q is not None:
-        order, lo, hi, starts = grid_edges(points, q, radii_m)
+        order, lo, hi, starts = grid_edges(points, q, radii_m, _MAX_EDGES)
         return EdgeSet(n_points=n, radii_m=radii_m, lo=lo, hi=hi, starts=starts, order=order)
     order = morton_order(points, radii_m[-1])
     return build_edges_kdtree(points[order], radii_m, order=order)

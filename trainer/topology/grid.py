@@ -1,11 +1,13 @@
 """All pairs within the largest radius by a uniform grid (faster than a KD-tree here).
 
 Cells are cubes slightly larger than the largest radius, so every pair within it lies
-in the same or in adjacent cells; each unordered pair of adjacent cells is visited once
-(13 forward offsets). The points are sorted along a Z-order curve of the cells (the
-engine's processing order), so a cell's points are contiguous. Lengths are computed with
-the one definition of :mod:`trainer.topology.edges` and the pairs bucketed by (level,
-higher point) directly, without an intermediate pair list.
+in the same or in adjacent cells. The points are sorted along a Z-order curve of the
+cells (the engine's processing order), so a cell's points are contiguous. One sweep over
+the points b, each against the lower points a of its partner cells (:func:`_partner_cells`),
+computes each candidate's squared length once (the one definition of
+:mod:`trainer.topology.edges`, compared against :func:`squared_thresholds`) and appends
+the edge to its (level, b) bucket: buckets fill in order, so no counting pass is needed.
+The within-bucket order is that of a sweep over cells and their 13 forward offsets.
 """
 
 from __future__ import annotations
@@ -13,6 +15,8 @@ from __future__ import annotations
 import numba
 import numpy as np
 from numpy.typing import NDArray
+
+from trainer.errors import DataError
 
 # Cells exceed the largest radius by this (relative) margin: far above the rounding of
 # the cell coordinates (< 1e-9 for up to 2**21 cells per axis).
@@ -110,66 +114,172 @@ def shortest_edge_first(lo: NDArray[np.int32], ln: NDArray[np.float64],
                 ln[s], ln[best] = ln[best], ln[s]
 
 
+def squared_thresholds(radii_m: tuple[float, ...]) -> NDArray[np.float64]:
+    """For each radius r the largest double t with ``sqrt(t) <= r``.
+
+    sqrt is correctly rounded and monotone, so ``sqrt(d2) <= r`` exactly when ``d2 <= t``:
+    levels are assigned from squared lengths without a square root, bit for bit as
+    :func:`~trainer.topology.edges.edge_levels` assigns them from lengths.
+    """
+    out = np.empty(len(radii_m), dtype=np.float64)
+    for k, r in enumerate(radii_m):
+        t = np.float64(r) * np.float64(r)
+        while np.sqrt(t) > r:
+            t = np.nextafter(t, 0.0)
+        while np.sqrt(np.nextafter(t, np.inf)) <= r:
+            t = np.nextafter(t, np.inf)
+        out[k] = t
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _partner_cells(neighbours: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """For each cell, the cells holding the lower vertex of its points' edges, in the
+    order of a sweep over cells and forward offsets: the lower-numbered cells that have
+    it as a forward neighbour (ascending), the cell itself, then its lower-numbered
+    forward neighbours (in offset order). CSR: cell c's list is ``plist[pstart[c]:pstart[c+1]]``."""
+    n_cells = neighbours.shape[0]
+    n_in = np.zeros(n_cells, np.int64)
+    n_out = np.zeros(n_cells, np.int64)
+    for c in range(n_cells):
+        for t in range(neighbours.shape[1]):
+            c2 = neighbours[c, t]
+            if c2 > c:
+                n_in[c2] += 1
+            elif c2 >= 0:
+                n_out[c] += 1
+    pstart = np.empty(n_cells + 1, np.int64)
+    pstart[0] = 0
+    for c in range(n_cells):
+        pstart[c + 1] = pstart[c] + n_in[c] + 1 + n_out[c]
+    plist = np.empty(pstart[n_cells], np.int64)
+    fill_in = pstart[:-1].copy()
+    for c in range(n_cells):
+        f = pstart[c] + n_in[c]
+        plist[f] = c
+        f += 1
+        for t in range(neighbours.shape[1]):
+            c2 = neighbours[c, t]
+            if c2 > c:
+                plist[fill_in[c2]] = c
+                fill_in[c2] += 1
+            elif c2 >= 0:
+                plist[f] = c2
+                f += 1
+    return pstart, plist
+
+
 @numba.njit(cache=True, nogil=True)
 def _grid_edges(  # noqa: PLR0917 (compiled kernel, positional arguments)
     x: NDArray[np.float64],
     y: NDArray[np.float64],
     z: NDArray[np.float64],
     cell_start: NDArray[np.int64],
-    neighbours: NDArray[np.int64],
-    radii: NDArray[np.float64],
-) -> tuple[NDArray[np.int32], NDArray[np.int32], NDArray[np.int64]]:
+    pstart: NDArray[np.int64],
+    plist: NDArray[np.int64],
+    thresholds: NDArray[np.float64],
+    max_edges: int,
+) -> tuple[NDArray[np.int32], NDArray[np.int32], NDArray[np.int64], int]:
+    """One sweep over the points b in order, each against its partner cells' lower
+    points a: the edges of bucket (level, b) are appended to that level's array in the
+    order of the former two-sweep enumeration, so no counting pass is needed. Returns
+    (lo, hi, starts, n_edges); lo and hi are empty when n_edges exceeds ``max_edges``."""
     n = x.shape[0]
-    n_levels = radii.shape[0]
+    n_levels = thresholds.shape[0]
+    t_max = thresholds[n_levels - 1]
     n_cells = cell_start.shape[0] - 1
-    counts = np.zeros(n_levels * n + 1, np.int64)
-    for sweep in range(2):
-        if sweep == 1:
-            starts = np.cumsum(counts)
-            fill = starts[:-1].copy()
-            lo = np.empty(starts[-1], np.int32)
-            hi = np.empty(starts[-1], np.int32)
-            ln = np.empty(starts[-1], np.float64)
-        for c in range(n_cells):
-            s = cell_start[c]
-            t = cell_start[c + 1]
-            for nb in range(-1, neighbours.shape[1]):
-                if nb == -1:
-                    c2 = c
-                else:
-                    c2 = neighbours[c, nb]
-                    if c2 < 0:
-                        continue
-                s2 = cell_start[c2]
-                t2 = cell_start[c2 + 1]
-                for i in range(s, t):
-                    j0 = i + 1 if nb == -1 else s2
-                    for j in range(j0, t2):
-                        a = min(i, j)
-                        b = max(i, j)
-                        lv = _level(x, y, z, a, b, radii)
-                        if lv < 0:
-                            continue
-                        if sweep == 0:
-                            counts[lv * n + b + 1] += 1
-                        else:
-                            pos = fill[lv * n + b]
-                            fill[lv * n + b] += 1
-                            lo[pos] = a
-                            hi[pos] = b
-                            dx = x[a] - x[b]
-                            dy = y[a] - y[b]
-                            dz = z[a] - z[b]
-                            ln[pos] = (dx * dx + dy * dy) + dz * dz
-    shortest_edge_first(lo, ln, starts)
-    return lo, hi, starts
+    n_cand = 0
+    for cb in range(n_cells):
+        kb = cell_start[cb + 1] - cell_start[cb]
+        for q in range(pstart[cb], pstart[cb + 1]):
+            c = plist[q]
+            if c == cb:
+                n_cand += kb * (kb - 1) // 2
+            else:
+                n_cand += kb * (cell_start[c + 1] - cell_start[c])
+    buf = np.empty((n_levels, max(1024, n_cand // 4)), np.int32)
+    fill = np.zeros(n_levels, np.int64)
+    starts = np.zeros(n_levels * n + 1, np.int64)
+    best_d2 = np.empty(n_levels, np.float64)
+    best_pos = np.empty(n_levels, np.int64)
+    for cb in range(n_cells):
+        sb = cell_start[cb]
+        for b in range(sb, cell_start[cb + 1]):
+            need = 0
+            for q in range(pstart[cb], pstart[cb + 1]):
+                c = plist[q]
+                need += b - sb if c == cb else cell_start[c + 1] - cell_start[c]
+            for lv in range(n_levels):
+                if fill[lv] + need > buf.shape[1]:
+                    total = 0
+                    for k in range(n_levels):
+                        total += fill[k]
+                    if total > max_edges:
+                        return np.empty(0, np.int32), np.empty(0, np.int32), starts, total
+                    grown = np.empty(
+                        (n_levels, max(2 * buf.shape[1], fill[lv] + need)), np.int32
+                    )
+                    for k in range(n_levels):
+                        grown[k, : fill[k]] = buf[k, : fill[k]]
+                    buf = grown
+            for lv in range(n_levels):
+                starts[lv * n + b] = fill[lv]
+                best_d2[lv] = np.inf
+                best_pos[lv] = fill[lv]
+            xb = x[b]
+            yb = y[b]
+            zb = z[b]
+            for q in range(pstart[cb], pstart[cb + 1]):
+                c = plist[q]
+                end = b if c == cb else cell_start[c + 1]
+                for a in range(cell_start[c], end):
+                    dx = x[a] - xb
+                    dy = y[a] - yb
+                    dz = z[a] - zb
+                    d2 = (dx * dx + dy * dy) + dz * dz
+                    if d2 <= t_max:
+                        lv = 0
+                        for k in range(n_levels - 1):
+                            lv += d2 > thresholds[k]
+                        p = fill[lv]
+                        buf[lv, p] = a
+                        fill[lv] = p + 1
+                        if d2 < best_d2[lv]:
+                            best_d2[lv] = d2
+                            best_pos[lv] = p
+            for lv in range(n_levels):  # shortest edge of the bucket first
+                s = starts[lv * n + b]
+                p = best_pos[lv]
+                if p != s:
+                    buf[lv, s], buf[lv, p] = buf[lv, p], buf[lv, s]
+    total = 0
+    for lv in range(n_levels):
+        total += fill[lv]
+    if total > max_edges:
+        return np.empty(0, np.int32), np.empty(0, np.int32), starts, total
+    lo = np.empty(total, np.int32)
+    hi = np.empty(total, np.int32)
+    off = 0
+    for lv in range(n_levels):
+        m = fill[lv]
+        lo[off : off + m] = buf[lv, :m]
+        for b in range(n):
+            s = starts[lv * n + b]
+            e = starts[lv * n + b + 1] if b + 1 < n else m
+            hi[off + s : off + e] = b
+            starts[lv * n + b] = off + s
+        off += m
+    starts[n_levels * n] = total
+    return lo, hi, starts, total
 
 
 def grid_edges(
-    points: NDArray[np.float64], q: NDArray[np.int64], radii_m: tuple[float, ...]
+    points: NDArray[np.float64], q: NDArray[np.int64], radii_m: tuple[float, ...],
+    max_edges: int,
 ) -> tuple[NDArray[np.intp], NDArray[np.int32], NDArray[np.int32], NDArray[np.int64]]:
     """(order, lo, hi, starts): the Z-order permutation of the points and their edges
-    (indices into the permuted points), bucketed as :class:`~trainer.topology.edges.EdgeSet`."""
+    (indices into the permuted points), bucketed as :class:`~trainer.topology.edges.EdgeSet`.
+    Raises :class:`~trainer.errors.DataError` beyond ``max_edges`` edges."""
     keys = morton_keys(q)
     order = np.argsort(keys, kind="stable")
     keys = keys[order]
@@ -182,13 +292,21 @@ def grid_edges(
     lex = (cq[:, 0] * m + cq[:, 1]) * m + cq[:, 2]
     lex_cell = np.argsort(lex).astype(np.int64)
     neighbours = _neighbour_cells(cq, m, lex[lex_cell], lex_cell, _FORWARD)
+    pstart, plist = _partner_cells(neighbours)
     pts = points[order]
-    lo, hi, starts = _grid_edges(
+    lo, hi, starts, n_edges = _grid_edges(
         np.ascontiguousarray(pts[:, 0]),
         np.ascontiguousarray(pts[:, 1]),
         np.ascontiguousarray(pts[:, 2]),
         cell_start,
-        neighbours,
-        np.asarray(radii_m, dtype=np.float64),
+        pstart,
+        plist,
+        squared_thresholds(radii_m),
+        max_edges,
     )
+    if n_edges > max_edges:
+        raise DataError(
+            f"cloud of {n} points has more than {max_edges} pairs within {radii_m[-1]} m: "
+            "too dense for the engine (voxel-filter it first)"
+        )
     return order, lo, hi, starts
