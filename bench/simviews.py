@@ -22,8 +22,9 @@ Seeded: capture ``k`` of the camera uses generators seeded with ``(seed, k, ...)
 the views are captured in increasing action order. Rendered views are cached as one .npz
 under :func:`cache_root` keyed by everything that decides them (object, grid, actions,
 camera config and its preset file, placement, filter, rig, seed, and the source of the
-simulator, the catalogue and this module), so a rerun skips the render (~8 s for 200
-views); :attr:`SimViews.cache_hit` says which happened.
+simulator, the catalogue and this module), so a rerun skips the render (~7 s for 200
+views); :attr:`SimViews.cache_hit` says which happened. Writing a file deletes the
+object's files for the same grid made by other source code (stale after an edit).
 
 The bench scripts import this as ``bench.simviews`` (they put the repository root on
 ``sys.path``); daemon and trainer are both used here, which only a bench or a test may do.
@@ -32,6 +33,7 @@ The bench scripts import this as ``bench.simviews`` (they put the repository roo
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 import os
@@ -141,6 +143,7 @@ def cache_root() -> Path:
     return base / "bench"
 
 
+@functools.lru_cache(maxsize=1)
 def _source_digest() -> str:
     """sha256 over the source of every module that decides what a view looks like."""
     import daemon.camera.config
@@ -198,11 +201,24 @@ def cache_key(cfg: SimViewsConfig) -> str:
     return hashlib.sha256(text.encode()).hexdigest()
 
 
-def cache_path(cfg: SimViewsConfig, root: Path | None = None) -> Path:
-    root = cache_root() if root is None else root
+def _prefix(cfg: SimViewsConfig) -> str:
     n = "all" if cfg.actions is None else f"{len(cfg.action_list())}a"
-    return root / (f"simviews-{cfg.object_name}-{cfg.n_yaw}x{cfg.n_pitch}-{n}-"
-                   f"{cache_key(cfg)[:16]}.npz")
+    return f"simviews-{cfg.object_name}-{cfg.n_yaw}x{cfg.n_pitch}-{n}-"
+
+
+def cache_path(cfg: SimViewsConfig, root: Path | None = None) -> Path:
+    """``<root>/simviews-<object>-<grid>-<all|Na>-<source digest>-<key>.npz``."""
+    root = cache_root() if root is None else root
+    return root / f"{_prefix(cfg)}{_source_digest()[:8]}-{cache_key(cfg)[:16]}.npz"
+
+
+def _prune_stale(path: Path, cfg: SimViewsConfig) -> None:
+    """Delete this object's and grid's cached views made by other source code."""
+    src = _source_digest()[:8]
+    for old in path.parent.glob(f"{_prefix(cfg)}*.npz"):
+        rest = old.name[len(_prefix(cfg)):].split("-")
+        if len(rest) == 2 and rest[0] != src:
+            old.unlink(missing_ok=True)
 
 
 class _Pose:
@@ -307,6 +323,7 @@ def load_views(cfg: SimViewsConfig, cache: bool = True, cache_dir: Path | None =
     if path is not None:
         try:
             _save(path, clouds, raw, camera, render_s)
+            _prune_stale(path, cfg)
         except OSError as exc:
             print(f"(cannot cache views in {path.parent}: {exc})", file=sys.stderr)
             path = None

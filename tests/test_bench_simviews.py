@@ -16,10 +16,17 @@ CFG = SimViewsConfig("bunny", n_yaw=4, n_pitch=2, actions=(5, 0), seed=3)
 
 
 def test_views_are_cached_and_reproducible(tmp_path: Path) -> None:
+    own = cache_path(CFG, tmp_path).name
+    stale = tmp_path / own.replace(own.split("-")[-2], "0badc0de")  # older source code
+    other = tmp_path / own.replace(own.split("-")[-1], "0123456789abcdef.npz")  # other config
+    other_grid = tmp_path / own.replace("-4x2-", "-5x2-").replace(own.split("-")[-2], "0badc0de")
+    for p in (stale, other, other_grid):
+        p.write_bytes(b"")
     first = load_views(CFG, cache_dir=tmp_path, progress=False)
     assert not first.cache_hit
     assert first.cache_path is not None and first.cache_path.is_file()
     assert first.cache_path.parent == tmp_path
+    assert not stale.exists() and other.exists() and other_grid.exists()
     assert sorted(first.clouds) == [0, 5]  # both buckets see the bunny
 
     again = load_views(CFG, cache_dir=tmp_path, progress=False)
