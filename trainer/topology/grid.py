@@ -181,77 +181,84 @@ def _grid_edges(  # noqa: PLR0917 (compiled kernel, positional arguments)
     max_edges: int,
 ) -> tuple[NDArray[np.int32], NDArray[np.int32], NDArray[np.int64], int]:
     """One sweep over the points b in order, each against its partner cells' lower
-    points a: the edges of bucket (level, b) are appended to that level's array in the
-    order of the former two-sweep enumeration, so no counting pass is needed. Returns
-    (lo, hi, starts, n_edges); lo and hi are empty when n_edges exceeds ``max_edges``."""
+    points a: the edges of bucket (level, b) are appended to that level's row of ``buf``
+    in the order of the former two-sweep enumeration, so no counting pass is needed.
+    Returns (lo, hi, starts, n_edges); lo and hi are empty when n_edges > ``max_edges``."""
     n = x.shape[0]
     n_levels = thresholds.shape[0]
     t_max = thresholds[n_levels - 1]
     n_cells = cell_start.shape[0] - 1
     n_cand = 0
+    widest = 0  # most candidates of one point within one partner cell
     for cb in range(n_cells):
         kb = cell_start[cb + 1] - cell_start[cb]
         for q in range(pstart[cb], pstart[cb + 1]):
-            c = plist[q]
-            if c == cb:
-                n_cand += kb * (kb - 1) // 2
-            else:
-                n_cand += kb * (cell_start[c + 1] - cell_start[c])
+            kc = cell_start[plist[q] + 1] - cell_start[plist[q]]
+            n_cand += kb * (kb - 1) // 2 if plist[q] == cb else kb * kc
+            widest = max(widest, kc)
     buf = np.empty((n_levels, max(1024, n_cand // 4)), np.int32)
     fill = np.zeros(n_levels, np.int64)
     starts = np.zeros(n_levels * n + 1, np.int64)
-    best_d2 = np.empty(n_levels, np.float64)
-    best_pos = np.empty(n_levels, np.int64)
+    near_a = np.empty(widest, np.int32)  # the candidates of one group within t_max
+    near_d2 = np.empty(widest, np.float64)
     for cb in range(n_cells):
         sb = cell_start[cb]
-        for b in range(sb, cell_start[cb + 1]):
-            need = 0
-            for q in range(pstart[cb], pstart[cb + 1]):
-                c = plist[q]
-                need += b - sb if c == cb else cell_start[c + 1] - cell_start[c]
-            for lv in range(n_levels):
-                if fill[lv] + need > buf.shape[1]:
-                    total = 0
-                    for k in range(n_levels):
-                        total += fill[k]
-                    if total > max_edges:
-                        return np.empty(0, np.int32), np.empty(0, np.int32), starts, total
-                    grown = np.empty(
-                        (n_levels, max(2 * buf.shape[1], fill[lv] + need)), np.int32
-                    )
-                    for k in range(n_levels):
-                        grown[k, : fill[k]] = buf[k, : fill[k]]
-                    buf = grown
-            for lv in range(n_levels):
-                starts[lv * n + b] = fill[lv]
-                best_d2[lv] = np.inf
-                best_pos[lv] = fill[lv]
+        kb = cell_start[cb + 1] - sb
+        need = 0  # room for every candidate of every point of the cell, in each level
+        for q in range(pstart[cb], pstart[cb + 1]):
+            need += kb * (cell_start[plist[q] + 1] - cell_start[plist[q]])
+        for lv in range(n_levels):
+            if fill[lv] + need > buf.shape[1]:
+                total = 0
+                for k in range(n_levels):
+                    total += fill[k]
+                if total > max_edges:
+                    return np.empty(0, np.int32), np.empty(0, np.int32), starts, total
+                grown = np.empty((n_levels, max(2 * buf.shape[1], fill[lv] + need)), np.int32)
+                for k in range(n_levels):
+                    grown[k, : fill[k]] = buf[k, : fill[k]]
+                buf = grown
+        for b in range(sb, sb + kb):
             xb = x[b]
             yb = y[b]
             zb = z[b]
+            for lv in range(n_levels):
+                starts[lv * n + b] = fill[lv]
             for q in range(pstart[cb], pstart[cb + 1]):
                 c = plist[q]
                 end = b if c == cb else cell_start[c + 1]
+                m = 0  # branch-free compaction of the candidates within t_max
                 for a in range(cell_start[c], end):
                     dx = x[a] - xb
                     dy = y[a] - yb
                     dz = z[a] - zb
                     d2 = (dx * dx + dy * dy) + dz * dz
-                    if d2 <= t_max:
-                        lv = 0
-                        for k in range(n_levels - 1):
-                            lv += d2 > thresholds[k]
-                        p = fill[lv]
-                        buf[lv, p] = a
-                        fill[lv] = p + 1
-                        if d2 < best_d2[lv]:
-                            best_d2[lv] = d2
-                            best_pos[lv] = p
-            for lv in range(n_levels):  # shortest edge of the bucket first
+                    near_a[m] = a
+                    near_d2[m] = d2
+                    m += d2 <= t_max
+                for k in range(m):
+                    d2 = near_d2[k]
+                    lv = 0
+                    for u in range(n_levels - 1):
+                        lv += d2 > thresholds[u]
+                    p = fill[lv]
+                    buf[lv, p] = near_a[k]
+                    fill[lv] = p + 1
+            for lv in range(n_levels):  # the shortest edge of each bucket first
                 s = starts[lv * n + b]
-                p = best_pos[lv]
-                if p != s:
-                    buf[lv, s], buf[lv, p] = buf[lv, p], buf[lv, s]
+                if fill[lv] - s > 1:
+                    best = s
+                    best_d2 = np.inf
+                    for p in range(s, fill[lv]):
+                        a = buf[lv, p]
+                        dx = x[a] - xb
+                        dy = y[a] - yb
+                        dz = z[a] - zb
+                        d2 = (dx * dx + dy * dy) + dz * dz
+                        if d2 < best_d2:
+                            best_d2 = d2
+                            best = p
+                    buf[lv, s], buf[lv, best] = buf[lv, best], buf[lv, s]
     total = 0
     for lv in range(n_levels):
         total += fill[lv]
