@@ -49,13 +49,106 @@ def morton_keys(q: NDArray[np.int64]) -> NDArray[np.uint64]:
     return key
 
 
+@numba.njit(cache=True, nogil=True)
+def _cell_coordinates(points: NDArray[np.float64], cell: float) -> tuple[NDArray[np.int64], bool]:
+    """``floor((points - points.min(axis=0)) / cell)`` as int64, and whether it fits."""
+    n = points.shape[0]
+    lo = np.empty(3, np.float64)
+    for axis in range(3):
+        lo[axis] = points[0, axis]
+        for k in range(1, n):
+            lo[axis] = min(lo[axis], points[k, axis])
+    q = np.empty((n, 3), np.int64)
+    limit = float(MAX_CELLS_PER_AXIS)
+    for k in range(n):
+        for axis in range(3):
+            v = np.floor((points[k, axis] - lo[axis]) / cell)
+            if v >= limit:
+                return q, False
+            q[k, axis] = np.int64(v)
+    return q, True
+
+
 def cell_coordinates(points: NDArray[np.float64], r_max: float) -> NDArray[np.int64] | None:
-    """Integer cell of each point, or None when the cloud spans too many cells."""
-    cell = r_max * (1.0 + CELL_SLACK)
-    q = np.floor((points - points.min(axis=0)) / cell)
-    if q.size and q.max() >= MAX_CELLS_PER_AXIS:
-        return None
-    return q.astype(np.int64)
+    """Integer cell of each point (cubes of ``r_max * (1 + CELL_SLACK)`` from the
+    cloud's minimum corner), or None when the cloud spans too many cells."""
+    q, fits = _cell_coordinates(points, r_max * (1.0 + CELL_SLACK))
+    return q if fits else None
+
+
+@numba.njit(cache=True, inline="always")
+def _spread(v: np.uint64) -> np.uint64:
+    v = (v | (v << np.uint64(32))) & np.uint64(0x1F00000000FFFF)
+    v = (v | (v << np.uint64(16))) & np.uint64(0x1F0000FF0000FF)
+    v = (v | (v << np.uint64(8))) & np.uint64(0x100F00F00F00F00F)
+    v = (v | (v << np.uint64(4))) & np.uint64(0x10C30C30C30C30C3)
+    return (v | (v << np.uint64(2))) & np.uint64(0x1249249249249249)
+
+
+@numba.njit(cache=True, inline="always")
+def _morton_key(qx: int, qy: int, qz: int) -> np.uint64:
+    """The key :func:`morton_keys` gives the cell (qx, qy, qz)."""
+    return (_spread(np.uint64(qx)) | (_spread(np.uint64(qy)) << np.uint64(1))) | (
+        _spread(np.uint64(qz)) << np.uint64(2)
+    )
+
+
+@numba.njit(cache=True, nogil=True)
+def _sorted_cells(
+    points: NDArray[np.float64], q: NDArray[np.int64]
+) -> tuple[NDArray[np.intp], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64],
+           NDArray[np.int64], NDArray[np.uint64], NDArray[np.int64]]:
+    """The points sorted stably by the Z-order key of their cell (an LSD radix sort,
+    equal to ``argsort(morton_keys(q), kind="stable")``): (order, x, y, z of the sorted
+    points, cell_start, each cell's key (ascending) and coordinates)."""
+    n = q.shape[0]
+    keys = np.empty(n, np.uint64)
+    for k in range(n):
+        keys[k] = _morton_key(q[k, 0], q[k, 1], q[k, 2])
+    order = np.arange(n)
+    spare = np.empty(n, np.intp)
+    spare_keys = np.empty(n, np.uint64)
+    top = np.uint64(0)
+    for k in range(n):
+        top |= keys[k]
+    shift = np.uint64(0)
+    while shift < np.uint64(64) and (top >> shift) != np.uint64(0):
+        counts = np.zeros(2049, np.int64)
+        for k in range(n):
+            counts[np.int64((keys[k] >> shift) & np.uint64(2047)) + 1] += 1
+        for digit in range(2048):
+            counts[digit + 1] += counts[digit]
+        for k in range(n):
+            d = np.int64((keys[k] >> shift) & np.uint64(2047))
+            spare[counts[d]] = order[k]
+            spare_keys[counts[d]] = keys[k]
+            counts[d] += 1
+        order, spare = spare, order
+        keys, spare_keys = spare_keys, keys
+        shift += np.uint64(11)
+    x = np.empty(n, np.float64)
+    y = np.empty(n, np.float64)
+    z = np.empty(n, np.float64)
+    n_cells = 0
+    for k in range(n):
+        i = order[k]
+        x[k] = points[i, 0]
+        y[k] = points[i, 1]
+        z[k] = points[i, 2]
+        n_cells += k == 0 or keys[k] != keys[k - 1]
+    cell_start = np.empty(n_cells + 1, np.int64)
+    cell_keys = np.empty(n_cells, np.uint64)
+    cq = np.empty((n_cells, 3), np.int64)
+    c = 0
+    for k in range(n):
+        if k == 0 or keys[k] != keys[k - 1]:
+            cell_start[c] = k
+            cell_keys[c] = keys[k]
+            for axis in range(3):
+                cq[c, axis] = q[order[k], axis]
+            c += 1
+    cell_start[n_cells] = n
+    return order, x, y, z, cell_start, cell_keys, cq
 
 
 @numba.njit(cache=True, inline="always")
@@ -79,19 +172,34 @@ def _level(  # noqa: PLR0917 (compiled helper)
 
 @numba.njit(cache=True, nogil=True)
 def _neighbour_cells(
-    cq: NDArray[np.int64], m: int, lex_sorted: NDArray[np.int64], lex_cell: NDArray[np.int64],
-    forward: NDArray[np.int64],
+    cell_keys: NDArray[np.uint64], cq: NDArray[np.int64], forward: NDArray[np.int64]
 ) -> NDArray[np.int64]:
+    """``out[c, t]``: the cell at offset ``forward[t]`` from cell c, or -1 when empty
+    (binary search in the cells' ascending Z-order keys)."""
     n_cells = cq.shape[0]
+    top = np.zeros(3, np.int64)
+    for c in range(n_cells):
+        for axis in range(3):
+            top[axis] = max(top[axis], cq[c, axis])
     out = np.full((n_cells, forward.shape[0]), -1, np.int64)
     for c in range(n_cells):
         for t in range(forward.shape[0]):
-            key = ((cq[c, 0] + forward[t, 0]) * m + cq[c, 1] + forward[t, 1]) * m + (
-                cq[c, 2] + forward[t, 2]
-            )
-            pos = np.searchsorted(lex_sorted, key)
-            if pos < n_cells and lex_sorted[pos] == key:
-                out[c, t] = lex_cell[pos]
+            qx = cq[c, 0] + forward[t, 0]
+            qy = cq[c, 1] + forward[t, 1]
+            qz = cq[c, 2] + forward[t, 2]
+            if min(qx, qy, qz) < 0 or qx > top[0] or qy > top[1] or qz > top[2]:
+                continue
+            key = _morton_key(qx, qy, qz)
+            a = 0
+            b = n_cells
+            while a < b:
+                mid = (a + b) // 2
+                if cell_keys[mid] < key:
+                    a = mid + 1
+                else:
+                    b = mid
+            if a < n_cells and cell_keys[a] == key:
+                out[c, t] = a
     return out
 
 
@@ -287,24 +395,14 @@ def grid_edges(
     """(order, lo, hi, starts): the Z-order permutation of the points and their edges
     (indices into the permuted points), bucketed as :class:`~trainer.topology.edges.EdgeSet`.
     Raises :class:`~trainer.errors.DataError` beyond ``max_edges`` edges."""
-    keys = morton_keys(q)
-    order = np.argsort(keys, kind="stable")
-    keys = keys[order]
-    qs = q[order]
+    order, x, y, z, cell_start, cell_keys, cq = _sorted_cells(points, q)
     n = points.shape[0]
-    bounds = np.flatnonzero(keys[1:] != keys[:-1]) + 1
-    cell_start = np.concatenate([[0], bounds, [n]]).astype(np.int64)
-    cq = qs[cell_start[:-1]] + 1
-    m = int(cq.max()) + 2
-    lex = (cq[:, 0] * m + cq[:, 1]) * m + cq[:, 2]
-    lex_cell = np.argsort(lex).astype(np.int64)
-    neighbours = _neighbour_cells(cq, m, lex[lex_cell], lex_cell, _FORWARD)
+    neighbours = _neighbour_cells(cell_keys, cq, _FORWARD)
     pstart, plist = _partner_cells(neighbours)
-    pts = points[order]
     lo, hi, starts, n_edges = _grid_edges(
-        np.ascontiguousarray(pts[:, 0]),
-        np.ascontiguousarray(pts[:, 1]),
-        np.ascontiguousarray(pts[:, 2]),
+        x,
+        y,
+        z,
         cell_start,
         pstart,
         plist,
