@@ -17,7 +17,16 @@ from trainer.topology.edges import (
     build_edges,
     build_edges_kdtree,
 )
-from trainer.topology.grid import cell_coordinates, grid_edges, squared_thresholds
+from trainer.topology.grid import (
+    _FORWARD,
+    CELL_SLACK,
+    _neighbour_cells,
+    _sorted_cells,
+    cell_coordinates,
+    grid_edges,
+    morton_keys,
+    squared_thresholds,
+)
 from trainer.topology.synthetic import torus_cloud
 
 RADII = (0.002, 0.003, 0.004)
@@ -117,13 +126,43 @@ def test_squared_thresholds_are_the_exact_cut() -> None:
         assert math.sqrt(t) <= r < math.sqrt(np.nextafter(t, math.inf))
 
 
-def test_edge_limit_raises() -> None:
-    pts, radii = CLOUDS["random"]
+@pytest.mark.parametrize("name", ["random", "duplicates"])  # checked at the end / on growth
+def test_edge_limit_raises(name: str) -> None:
+    pts, radii = CLOUDS[name]
     q = cell_coordinates(pts, radii[-1])
     assert q is not None
     with pytest.raises(DataError, match="too dense"):
         grid_edges(pts, q, radii, max_edges=10)
-    assert 0 < build_edges(pts, radii).n_edges <= _MAX_EDGES
+    assert 10 < build_edges(pts, radii).n_edges <= _MAX_EDGES
+
+
+def test_cell_coordinates_are_the_numpy_formula() -> None:
+    rng = np.random.default_rng(12)
+    pts = rng.normal(0, 1, (500, 3)) * np.array([1e-3, 1.0, 30.0]) + np.array([5, -7, 1e3])
+    q = cell_coordinates(pts, 0.004)
+    assert q is not None and q.dtype == np.int64
+    want = np.floor((pts - pts.min(axis=0)) / (0.004 * (1.0 + CELL_SLACK))).astype(np.int64)
+    assert np.array_equal(q, want)
+
+
+def test_sorted_cells_is_the_stable_zorder_sort() -> None:
+    """The radix sort (all passes: coordinates up to 2**21 - 1) equals a stable argsort of
+    the Z-order keys; cells, their keys and their forward neighbours are consistent."""
+    rng = np.random.default_rng(13)
+    q = rng.integers(0, 4, (3000, 3)) + rng.integers(0, 2**21 - 4, (1, 3))
+    q = np.concatenate([q, [[0, 0, 0], [2**21 - 1] * 3, [2**21 - 1, 0, 5]]])
+    pts = rng.uniform(0, 1, q.shape)
+    order, x, y, z, cell_start, cell_keys, cq = _sorted_cells(pts, q)
+    keys = morton_keys(q)
+    assert np.array_equal(order, np.argsort(keys, kind="stable"))
+    assert np.array_equal(np.stack([x, y, z], axis=1), pts[order])
+    assert np.array_equal(cell_keys, np.unique(keys))
+    assert np.array_equal(keys[order][cell_start[:-1]], cell_keys)
+    assert np.array_equal(cq, q[order][cell_start[:-1]])
+    nb = _neighbour_cells(cell_keys, cq, _FORWARD)
+    where = {tuple(c): i for i, c in enumerate(cq.tolist())}
+    want = [[where.get(tuple((c + off).tolist()), -1) for off in _FORWARD] for c in cq]
+    assert nb.tolist() == want
 
 
 # --- the former two-sweep grid builder (before the one-sweep kernel), as a reference ---
