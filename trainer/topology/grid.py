@@ -53,12 +53,14 @@ def morton_keys(q: NDArray[np.int64]) -> NDArray[np.uint64]:
 def _cell_coordinates(points: NDArray[np.float64], cell: float) -> tuple[NDArray[np.int64], bool]:
     """``floor((points - points.min(axis=0)) / cell)`` as int64, and whether it fits."""
     n = points.shape[0]
+    q = np.empty((n, 3), np.int64)
+    if n == 0:
+        return q, True
     lo = np.empty(3, np.float64)
     for axis in range(3):
         lo[axis] = points[0, axis]
         for k in range(1, n):
             lo[axis] = min(lo[axis], points[k, axis])
-    q = np.empty((n, 3), np.int64)
     limit = float(MAX_CELLS_PER_AXIS)
     for k in range(n):
         for axis in range(3):
@@ -149,25 +151,6 @@ def _sorted_cells(
             c += 1
     cell_start[n_cells] = n
     return order, x, y, z, cell_start, cell_keys, cq
-
-
-@numba.njit(cache=True, inline="always")
-def _level(  # noqa: PLR0917 (compiled helper)
-    x: NDArray[np.float64],
-    y: NDArray[np.float64],
-    z: NDArray[np.float64],
-    a: int,
-    b: int,
-    radii: NDArray[np.float64],
-) -> int:
-    dx = x[a] - x[b]
-    dy = y[a] - y[b]
-    dz = z[a] - z[b]
-    d = np.sqrt((dx * dx + dy * dy) + dz * dz)
-    for i in range(radii.shape[0]):
-        if d <= radii[i]:
-            return i
-    return -1
 
 
 @numba.njit(cache=True, nogil=True)
