@@ -295,21 +295,23 @@ def _grid_edges(  # noqa: PLR0917 (compiled kernel, positional arguments)
     for cb in range(n_cells):
         sb = cell_start[cb]
         kb = cell_start[cb + 1] - sb
-        need = 0  # room for every candidate of every point of the cell, in each level
+        need = 0  # at most this many candidates per point of the cell
         for q in range(pstart[cb], pstart[cb + 1]):
-            need += kb * (cell_start[plist[q] + 1] - cell_start[plist[q]])
-        for lv in range(n_levels):
-            if fill[lv] + need > buf.shape[1]:
-                total = 0
-                for k in range(n_levels):
-                    total += fill[k]
-                if total > max_edges:
-                    return np.empty(0, np.int32), np.empty(0, np.int32), starts, total
-                grown = np.empty((n_levels, max(2 * buf.shape[1], fill[lv] + need)), np.int32)
-                for k in range(n_levels):
-                    grown[k, : fill[k]] = buf[k, : fill[k]]
-                buf = grown
+            need += cell_start[plist[q] + 1] - cell_start[plist[q]]
         for b in range(sb, sb + kb):
+            for lv in range(n_levels):  # room for all of b's candidates in each level
+                if fill[lv] + need > buf.shape[1]:
+                    total = 0
+                    for k in range(n_levels):
+                        total += fill[k]
+                    if total > max_edges:
+                        return np.empty(0, np.int32), np.empty(0, np.int32), starts, total
+                    grown = np.empty(
+                        (n_levels, max(2 * buf.shape[1], fill[lv] + need)), np.int32
+                    )
+                    for k in range(n_levels):
+                        grown[k, : fill[k]] = buf[k, : fill[k]]
+                    buf = grown
             xb = x[b]
             yb = y[b]
             zb = z[b]
