@@ -287,7 +287,8 @@ def _grid_edges(  # noqa: PLR0917 (compiled kernel, positional arguments)
             kc = cell_start[plist[q] + 1] - cell_start[plist[q]]
             n_cand += kb * (kb - 1) // 2 if plist[q] == cb else kb * kc
             widest = max(widest, kc)
-    buf = np.empty((n_levels, max(1024, n_cand // 4)), np.int32)
+    cap = max(1024, n_cand // 4)  # per level: level lv is buf[lv * cap : (lv + 1) * cap]
+    buf = np.empty(n_levels * cap, np.int32)
     fill = np.zeros(n_levels, np.int64)
     starts = np.zeros(n_levels * n + 1, np.int64)
     near_a = np.empty(widest, np.int32)  # the candidates of one group within t_max
@@ -300,18 +301,18 @@ def _grid_edges(  # noqa: PLR0917 (compiled kernel, positional arguments)
             need += cell_start[plist[q] + 1] - cell_start[plist[q]]
         for b in range(sb, sb + kb):
             for lv in range(n_levels):  # room for all of b's candidates in each level
-                if fill[lv] + need > buf.shape[1]:
+                if fill[lv] + need > cap:
                     total = 0
                     for k in range(n_levels):
                         total += fill[k]
                     if total > max_edges:
                         return np.empty(0, np.int32), np.empty(0, np.int32), starts, total
-                    grown = np.empty(
-                        (n_levels, max(2 * buf.shape[1], fill[lv] + need)), np.int32
-                    )
+                    wider = max(2 * cap, fill[lv] + need)
+                    grown = np.empty(n_levels * wider, np.int32)
                     for k in range(n_levels):
-                        grown[k, : fill[k]] = buf[k, : fill[k]]
+                        grown[k * wider : k * wider + fill[k]] = buf[k * cap : k * cap + fill[k]]
                     buf = grown
+                    cap = wider
             xb = x[b]
             yb = y[b]
             zb = z[b]
@@ -335,7 +336,7 @@ def _grid_edges(  # noqa: PLR0917 (compiled kernel, positional arguments)
                     for u in range(n_levels - 1):
                         lv += d2 > thresholds[u]
                     p = fill[lv]
-                    buf[lv, p] = near_a[k]
+                    buf[lv * cap + p] = near_a[k]
                     fill[lv] = p + 1
             for lv in range(n_levels):  # the shortest edge of each bucket first
                 s = starts[lv * n + b]
@@ -343,7 +344,7 @@ def _grid_edges(  # noqa: PLR0917 (compiled kernel, positional arguments)
                     best = s
                     best_d2 = np.inf
                     for p in range(s, fill[lv]):
-                        a = buf[lv, p]
+                        a = buf[lv * cap + p]
                         dx = x[a] - xb
                         dy = y[a] - yb
                         dz = z[a] - zb
@@ -351,7 +352,8 @@ def _grid_edges(  # noqa: PLR0917 (compiled kernel, positional arguments)
                         if d2 < best_d2:
                             best_d2 = d2
                             best = p
-                    buf[lv, s], buf[lv, best] = buf[lv, best], buf[lv, s]
+                    u = lv * cap
+                    buf[u + s], buf[u + best] = buf[u + best], buf[u + s]
     total = 0
     for lv in range(n_levels):
         total += fill[lv]
@@ -362,7 +364,7 @@ def _grid_edges(  # noqa: PLR0917 (compiled kernel, positional arguments)
     off = 0
     for lv in range(n_levels):
         m = fill[lv]
-        lo[off : off + m] = buf[lv, :m]
+        lo[off : off + m] = buf[lv * cap : lv * cap + m]
         for b in range(n):
             s = starts[lv * n + b]
             e = starts[lv * n + b + 1] if b + 1 < n else m
