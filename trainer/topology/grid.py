@@ -272,7 +272,7 @@ def _grid_edges(  # noqa: PLR0917 (compiled kernel, positional arguments)
     max_edges: int,
 ) -> tuple[NDArray[np.int32], NDArray[np.int32], NDArray[np.int64], int]:
     """One sweep over the points b in order, each against its partner cells' lower
-    points a: the edges of bucket (level, b) are appended to that level's row of ``buf``
+    points a: the edges of bucket (level, b) are appended to that level's part of ``buf``
     in the order of the former two-sweep enumeration, so no counting pass is needed.
     Returns (lo, hi, starts, n_edges); lo and hi are empty when n_edges > ``max_edges``."""
     n = x.shape[0]
