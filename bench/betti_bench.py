@@ -171,7 +171,8 @@ def main() -> None:
     print(f"radii {R} m; {reps} runs per method (ripser.py / giotto-ph: "
           f"{max(1, reps // 2)}); giotto-ph {'2 threads' if have_gph else 'not installed'}; "
           f"load average {', '.join(f'{v:.2f}' for v in os.getloadavg())} "
-          f"({os.cpu_count()} CPUs)")
+          f"({os.cpu_count()} CPUs"
+          f"{'; busy: the times are pessimistic' if os.getloadavg()[0] > 0.5 else ''})")
     head = (f"{'cloud':<18} {'points':>7} {'edges':>8} {'engine_s':>9} {'ripser_s':>9} "
             f"{'gph_s':>7} {'bound_s':>8} {'rip/eng':>8} {'gph/eng':>8} {'eng/bnd':>8} "
             f"{'eng_MB':>7} {'rip_MB':>7} agree")

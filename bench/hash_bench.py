@@ -60,7 +60,12 @@ class ObjectResult:
 
 
 def _load() -> str:
-    return ", ".join(f"{v:.2f}" for v in os.getloadavg())
+    load = os.getloadavg()
+    text = ", ".join(f"{v:.2f}" for v in load)
+    if load[0] > 0.5:
+        text += (f" (busy: other work holds ~{load[0]:.1f} of {os.cpu_count()} CPUs, "
+                 "so the times below are pessimistic)")
+    return text
 
 
 def bound_time(views: SimViews, pairs: list[tuple[int, int]]) -> tuple[float, float]:
@@ -84,7 +89,7 @@ def bench_object(views: SimViews, n_sample: int, workers: int, seed: int) -> Obj
     n_views = len(views.clouds)
     n_total = n_views * (n_views + 1) // 2
     print(views.describe())
-    print(f"  load average before: {_load()} ({os.cpu_count()} CPUs)")
+    print(f"  load average before: {_load()}")
     with tempfile.TemporaryDirectory() as tmp:
         npz = save_array_views(Path(tmp) / f"{name}.npz", views.grid, views.clouds,
                                views.voxel_size_m, views.registration_mode)
@@ -102,7 +107,7 @@ def bench_object(views: SimViews, n_sample: int, workers: int, seed: int) -> Obj
             s = run(cfg, executor=pool)
         with HashDB.open(db, readonly=True) as h:
             sample = [e for e in h.entries() if (e.a, e.b) not in warm_keys]
-    print(f"  load average after: {_load()}")
+    print(f"  load average after: {', '.join(f'{v:.2f}' for v in os.getloadavg())}")
     if not sample:
         raise SystemExit(f"{name}: no entries computed (the grid has {n_views} views)")
     per_eval = [e.compute_s for e in sample]
