@@ -63,9 +63,13 @@ def _load() -> str:
     load = os.getloadavg()
     text = ", ".join(f"{v:.2f}" for v in load)
     if load[0] > 0.5:
-        text += (f" (busy: other work holds ~{load[0]:.1f} of {os.cpu_count()} CPUs, "
+        text += (f" (busy: load {load[0]:.1f} on {os.cpu_count()} CPUs before this run, "
                  "so the times below are pessimistic)")
     return text
+
+
+def _dur(s: float) -> str:
+    return f"{s / 60:.1f} min" if s >= 120 else f"{s:.1f} s"
 
 
 def bound_time(views: SimViews, pairs: list[tuple[int, int]]) -> tuple[float, float]:
@@ -126,13 +130,13 @@ def bench_object(views: SimViews, n_sample: int, workers: int, seed: int) -> Obj
     scaled_s = full_s * TABLE_ENTRIES / n_total
     verdict = "met" if scaled_s <= TARGET_S else "NOT met"
     scaled = "" if n_total == TABLE_ENTRIES else f"; scaled to 20,100: {scaled_s / 60:.1f} min"
-    print(f"  whole table ({n_total} entries, {s.n_workers} workers): {full_s / 60:.1f} min"
+    print(f"  whole table ({n_total} entries, {s.n_workers} workers): {_dur(full_s)}"
           f"{scaled} -> target {TARGET_S // 60} min: {verdict}")
     b_sum, b_edges = bound_time(views, [(e.a, e.b) for e in sample])
     bound_s = b_sum * n_total / len(sample) / s.n_workers
     print(f"  pair-enumeration bound (build_edges, one process, {len(sample)} unions, mean "
           f"{b_edges:.0f} edges): {1000 * b_sum / len(sample):.1f} ms per union -> "
-          f"{bound_s / 60:.1f} min for the table on {s.n_workers} workers; hash stage / "
+          f"{_dur(bound_s)} for the table on {s.n_workers} workers; hash stage / "
           f"bound {full_s / bound_s:.1f}x")
     return ObjectResult(name, n_total, full_s, scaled_s, bound_s)
 
