@@ -12,16 +12,31 @@ organised so that almost every step is a union-find operation:
 * A triangle's row is the sum of the classes of its three edges; equal classes cancel
   and the zero class drops out. A row that reduces to one class kills it (class := 0);
   a row of two classes identifies them (one union). Each is one pivot of an exact
-  elimination over GF(2); the number of alive classes drops by one.
+  elimination over GF(2); the number of alive classes drops by one. Re-applying a row
+  already used is harmless (it reduces to nothing), so only coverage matters, not
+  uniqueness.
 * Rows of three classes are kept aside and re-reduced; whatever is left at the end goes
   to a plain sparse GF(2) elimination (:mod:`trainer.topology.gf2`).
-* beta1 = (alive classes) - rank(leftover rows).
+* beta1 = (alive classes) - rank(leftover rows); the alive count is kept as a running
+  total (edges of the radius, minus one per forest edge and per pivot).
+
+Zero is absorbing: an edge in the zero class stays there. A byte per edge
+(``known_zero``) records it, so most class look-ups touch 1 byte, not the class forest.
 
 Which rows must be looked at: a triangle all of whose edges are in the zero class is a
-sum of rows already used, so it can be skipped. The edges are taken in Z-order of their
-lower vertex (whose neighbourhood is marked once); an edge still outside the zero class
-visits its triangles until it joins the zero class, and every triangle is visited from at
-most one edge (sound: a triangle no edge visits has all three edges in the zero class).
+sum of rows already used, so it can be skipped. The kernel numbers the edges by (lower
+vertex, level) and takes them in Z-order of their lower vertex a; an edge (a, b) still
+outside the zero class visits its triangles until it joins the zero class, and every
+triangle is visited from at most one edge that visited all of its triangles (sound: a
+triangle no edge visits has all three edges in the zero class). Two orders make the
+first triangle tried almost always the one that kills the edge:
+
+* the cone: a's lower neighbour c by its shortest edge, when (a, c) is zero, is an apex
+  whose neighbourhood is marked once; if b is a neighbour of c and (b, c) is zero, the
+  triangle (a, b, c) kills (a, b) with no search (about two edges in three);
+* otherwise the triangles (a, b, w) are tried with w among b's lower neighbours first
+  (for w < a both other edges were visited before, so are mostly zero).
+
 The radii are nested, so the state carries from one radius to the next: only the new
 edges and triangles are added (a triangle of a smaller radius was used, or was all zero,
 then). ``fresh`` computes each radius from scratch instead (a cross-check).
@@ -47,20 +62,20 @@ from trainer.topology.edges import (
 )
 from trainer.topology.gf2 import gf2_rank_rows3
 from trainer.topology.result import BettiNumbers
-from trainer.topology.union_find import components_per_level, find
+from trainer.topology.union_find import components_per_level, find, find_or_zero
 
 
 @numba.njit(cache=True, inline="always")
-def _apply_row(
-    cls: NDArray[np.int32], e0: int, e1: int, e2: int, zero: int
+def _apply_row(  # noqa: PLR0917 (compiled helper, positional arguments)
+    cls: NDArray[np.int32], known_zero: NDArray[np.uint8], e0: int, e1: int, e2: int, zero: int
 ) -> tuple[int, int, int, int]:
     """Reduce the row {e0, e1, e2} modulo the classes; apply it if it has <= 2 classes.
 
     Returns (number of classes, x, y, z) with the reduced classes (``zero`` where gone).
     """
-    x = find(cls, e0)
-    y = find(cls, e1)
-    z = find(cls, e2)
+    x = find_or_zero(cls, known_zero, e0, zero)
+    y = find_or_zero(cls, known_zero, e1, zero)
+    z = find_or_zero(cls, known_zero, e2, zero)
     if x == y:
         x = zero
         y = zero
@@ -90,9 +105,51 @@ def _apply_row(
         k += 1
     if k == 1:
         cls[u] = zero
+        known_zero[u] = 1
     elif k == 2:
         cls[u] = v
     return k, x, y, z
+
+
+@numba.njit(cache=True, inline="always")
+def _keep_row(
+    left: NDArray[np.int32], n_left: int, x: int, y: int, z: int
+) -> tuple[NDArray[np.int32], int]:
+    """Append the row of three classes (x, y, z) to ``left`` (grown when full)."""
+    if n_left == left.shape[0]:
+        grown = np.empty((2 * n_left, 3), np.int32)
+        grown[:n_left] = left
+        left = grown
+    left[n_left, 0] = x
+    left[n_left, 1] = y
+    left[n_left, 2] = z
+    return left, n_left + 1
+
+
+@numba.njit(cache=True, nogil=True)
+def _group_by_lower_vertex(
+    n: int, lo: NDArray[np.int32], hi: NDArray[np.int32], starts: NDArray[np.int64], n_levels: int
+) -> tuple[NDArray[np.int64], NDArray[np.int32], NDArray[np.int32]]:
+    """The kernel's own edge ids: grouped by (lower vertex a, level j), a group being
+    ``gstart[a*L + j] .. gstart[a*L + j + 1]`` (so a's upper edges of all levels <= i are
+    one range). Returns (gstart, newid: EdgeSet id -> own id, upper end of each own id)."""
+    n_edges = lo.shape[0]
+    gcount = np.zeros(n * n_levels + 1, np.int64)
+    for lv in range(n_levels):
+        for e in range(starts[lv * n], starts[(lv + 1) * n]):
+            gcount[lo[e] * n_levels + lv + 1] += 1
+    gstart = np.cumsum(gcount)
+    fill = gstart[:-1].copy()
+    newid = np.empty(n_edges, np.int32)
+    upper = np.empty(n_edges, np.int32)
+    for lv in range(n_levels):
+        for e in range(starts[lv * n], starts[(lv + 1) * n]):
+            key = lo[e] * n_levels + lv
+            k = fill[key]
+            fill[key] = k + 1
+            newid[e] = k
+            upper[k] = hi[e]
+    return gstart, newid, upper
 
 
 @numba.njit(cache=True, nogil=True)
@@ -106,131 +163,168 @@ def _betti_kernel(  # noqa: PLR0917 (compiled kernel, positional arguments)
 ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
     n_edges = lo.shape[0]
     zero = n_edges
-    # upper adjacency: the edges of level l whose lower vertex is a, by (level, a)
-    ucount = np.zeros(n_levels * n + 1, np.int64)
-    for lv in range(n_levels):
-        for e in range(starts[lv * n], starts[(lv + 1) * n]):
-            ucount[lv * n + lo[e] + 1] += 1
-    ustarts = np.cumsum(ucount)
-    ufill = ustarts[:-1].copy()
-    ueid = np.empty(n_edges, np.int32)
-    for lv in range(n_levels):
-        for e in range(starts[lv * n], starts[(lv + 1) * n]):
-            key = lv * n + lo[e]
-            ueid[ufill[key]] = e
-            ufill[key] += 1
+    nl = n_levels
+    gstart, newid, upper = _group_by_lower_vertex(n, lo, hi, starts, nl)
 
     vpar = np.arange(n).astype(np.int32)
+    vsize = np.ones(n, np.int32)
     ncomp = n
     cls = np.arange(n_edges + 1).astype(np.int32)
-    stamp = np.full(n, -1, np.int64)
+    known_zero = np.zeros(n_edges + 1, np.uint8)
+    known_zero[zero] = 1
+    handled = np.full(n_edges, -1, np.int8)
+    # marks of a's neighbourhood (fallback) and of the apex's neighbourhood (cone)
+    stamp = np.full(n, -1, np.int32)
     meid = np.empty(n, np.int32)
+    mlev = np.empty(n, np.int8)
     cur = 0
-    handled = np.full(n_edges, -1, np.int16)
+    astamp = np.full(n, -1, np.int32)
+    ameid = np.empty(n, np.int32)
+    acur = 0
     left = np.empty((1024, 3), np.int32)
     n_left = 0
-    bl = np.empty(max(n_edges, 1), np.int32)
-    bsorted = np.empty(max(n_edges, 1), np.int32)
-    gcount = np.zeros(n + 1, np.int64)
-    beta0 = np.empty(n_levels, np.int64)
-    beta1 = np.empty(n_levels, np.int64)
+    beta0 = np.empty(nl, np.int64)
+    beta1 = np.empty(nl, np.int64)
+    alive = 0  # edges of levels <= i minus the pivots so far (forest edges, rows of 1-2)
 
-    for i in range(n_levels):
-        base = i * n
-        e_end = starts[base + n]
+    for i in range(nl):
         # fresh: this radius from scratch (no classes inherited from the smaller radii)
         first_level = 0 if fresh else i
-        first_new = starts[first_level * n]
         if fresh:
             for v in range(n):
                 vpar[v] = v
+                vsize[v] = 1
             ncomp = n
             for e in range(n_edges + 1):
                 cls[e] = e
+                known_zero[e] = 0
+            known_zero[zero] = 1
             n_left = 0
-        # spanning forest: the first edge joining two components is zero in H1
+            alive = 0
+        alive += starts[(i + 1) * n] - starts[first_level * n]
+        # spanning forest (union by size): the first edge joining two components is zero
         for b in range(n):
             for j in range(first_level, i + 1):
                 for e in range(starts[j * n + b], starts[j * n + b + 1]):
                     ra = find(vpar, lo[e])
-                    rb = find(vpar, hi[e])
+                    rb = find(vpar, b)
                     if ra != rb:
-                        vpar[ra] = rb
+                        if vsize[ra] < vsize[rb]:
+                            ra, rb = rb, ra
+                        vpar[rb] = ra
+                        vsize[ra] += vsize[rb]
                         ncomp -= 1
-                        cls[e] = zero
+                        k = newid[e]
+                        cls[k] = zero
+                        known_zero[k] = 1
+                        alive -= 1
 
-        # every triangle with an edge outside the zero class, once, grouped by lower vertex
-        nb = 0
-        for e in range(e_end):
-            if find(cls, e) != zero:
-                bl[nb] = e
-                nb += 1
-        # group by lower vertex (counting sort)
-        for k in range(n + 1):
-            gcount[k] = 0
-        for k in range(nb):
-            gcount[lo[bl[k]] + 1] += 1
-        for k in range(n):
-            gcount[k + 1] += gcount[k]
-        for k in range(nb):
-            a = lo[bl[k]]
-            bsorted[gcount[a]] = bl[k]
-            gcount[a] += 1
-        k0 = 0
-        while k0 < nb:
-            a = lo[bsorted[k0]]
-            k1 = k0
-            while k1 < nb and lo[bsorted[k1]] == a:
-                k1 += 1
-            cur += 1
-            for j in range(i + 1):
-                for f in range(starts[j * n + a], starts[j * n + a + 1]):
-                    stamp[lo[f]] = cur
-                    meid[lo[f]] = f
-                for p in range(ustarts[j * n + a], ustarts[j * n + a + 1]):
-                    f = ueid[p]
-                    stamp[hi[f]] = cur
-                    meid[hi[f]] = f
-            for kk in range(k0, k1):
-                e = bsorted[kk]
-                if find(cls, e) == zero:
+        # every edge (a, b) outside the zero class, by lower vertex a, visits its triangles
+        last_apex = -1
+        for a in range(n):
+            marked = False
+            apex_state = 0  # 0: not chosen yet, 1: apex marked, 2: no apex
+            lev_e = 0
+            for kv in range(gstart[a * nl], gstart[a * nl + i + 1]):
+                if known_zero[kv]:
                     continue
-                b = hi[e]
+                if find_or_zero(cls, known_zero, kv, zero) == zero:
+                    known_zero[kv] = 1
+                    continue
+                while gstart[a * nl + lev_e + 1] <= kv:
+                    lev_e += 1
+                b = upper[kv]
+                if apex_state == 0:
+                    # the apex c: a's lower neighbour by its shortest edge, if that edge
+                    # is zero; N(c) is marked once for the group (kept for the next one)
+                    apex_state = 2
+                    for j in range(i + 1):
+                        p0 = starts[j * n + a]
+                        if p0 < starts[j * n + a + 1]:
+                            fac = newid[p0]
+                            if find_or_zero(cls, known_zero, fac, zero) == zero:
+                                c = lo[p0]
+                                if c != last_apex:
+                                    acur += 1
+                                    last_apex = c
+                                    for jj in range(i + 1):
+                                        q0 = starts[jj * n + c]
+                                        for f in range(q0, starts[jj * n + c + 1]):
+                                            w = lo[f]
+                                            astamp[w] = acur
+                                            ameid[w] = newid[f]
+                                        q0 = gstart[c * nl + jj]
+                                        for f in range(q0, gstart[c * nl + jj + 1]):
+                                            w = upper[f]
+                                            astamp[w] = acur
+                                            ameid[w] = f
+                                apex_state = 1
+                            break
+                if apex_state == 1 and astamp[b] == acur:
+                    # the triangle (a, b, c): (a, c) is zero; if (b, c) is too, kv dies
+                    fcb = ameid[b]
+                    if known_zero[fcb] or find_or_zero(cls, known_zero, fcb, zero) == zero:
+                        r = find_or_zero(cls, known_zero, kv, zero)
+                        cls[r] = zero
+                        known_zero[r] = 1
+                        known_zero[kv] = 1
+                        alive -= 1
+                        continue
+                if not marked:
+                    marked = True
+                    cur += 1
+                    for j in range(i + 1):
+                        for f in range(starts[j * n + a], starts[j * n + a + 1]):
+                            w = lo[f]
+                            stamp[w] = cur
+                            meid[w] = newid[f]
+                            mlev[w] = j
+                        for f in range(gstart[a * nl + j], gstart[a * nl + j + 1]):
+                            w = upper[f]
+                            stamp[w] = cur
+                            meid[w] = f
+                            mlev[w] = j
+                # the triangles (a, b, w): b's lower neighbours first (w < a among
+                # them: both other edges already visited, mostly zero), then the upper
                 complete = True
-                j = 0
-                while complete and j <= i:
-                    for side in range(2):
-                        lo_p = starts[j * n + b] if side == 0 else ustarts[j * n + b]
-                        hi_p = starts[j * n + b + 1] if side == 0 else ustarts[j * n + b + 1]
-                        for p in range(lo_p, hi_p):
-                            f2 = p if side == 0 else ueid[p]
-                            w = lo[f2] if side == 0 else hi[f2]
+                for side in range(2):
+                    for j in range(i + 1):
+                        if side == 0:
+                            p0 = starts[j * n + b]
+                            p1 = starts[j * n + b + 1]
+                        else:
+                            p0 = gstart[b * nl + j]
+                            p1 = gstart[b * nl + j + 1]
+                        for p in range(p0, p1):
+                            if side == 0:
+                                w = lo[p]
+                                f2 = newid[p]
+                            else:
+                                w = upper[p]
+                                f2 = p
                             if stamp[w] != cur:
                                 continue
                             f1 = meid[w]
-                            if e < first_new and f1 < first_new and f2 < first_new:
-                                continue
+                            if not fresh and lev_e < i and mlev[w] < i and j < i:
+                                continue  # all three edges old: used at a smaller radius
                             if handled[f1] == i or handled[f2] == i:
                                 continue  # visited from another edge already
-                            k, x, y, z = _apply_row(cls, e, f1, f2, zero)
+                            k, x, y, z = _apply_row(cls, known_zero, kv, f1, f2, zero)
                             if k == 3:
-                                if n_left == left.shape[0]:
-                                    grown = np.empty((2 * n_left, 3), np.int32)
-                                    grown[:n_left] = left
-                                    left = grown
-                                left[n_left, 0] = x
-                                left[n_left, 1] = y
-                                left[n_left, 2] = z
-                                n_left += 1
-                            elif find(cls, e) == zero:
+                                left, n_left = _keep_row(left, n_left, x, y, z)
+                                continue
+                            if k > 0:
+                                alive -= 1
+                            if find_or_zero(cls, known_zero, kv, zero) == zero:
+                                known_zero[kv] = 1
                                 complete = False
                                 break
                         if not complete:
                             break
-                    j += 1
+                    if not complete:
+                        break
                 if complete:
-                    handled[e] = i
-            k0 = k1
+                    handled[kv] = i
 
         # re-reduce the rows of three classes until nothing changes
         changed = True
@@ -238,7 +332,7 @@ def _betti_kernel(  # noqa: PLR0917 (compiled kernel, positional arguments)
             changed = False
             m = 0
             for r in range(n_left):
-                k, x, y, z = _apply_row(cls, left[r, 0], left[r, 1], left[r, 2], zero)
+                k, x, y, z = _apply_row(cls, known_zero, left[r, 0], left[r, 1], left[r, 2], zero)
                 if k == 3:
                     left[m, 0] = x
                     left[m, 1] = y
@@ -246,12 +340,8 @@ def _betti_kernel(  # noqa: PLR0917 (compiled kernel, positional arguments)
                     m += 1
                 elif k > 0:
                     changed = True
+                    alive -= 1
             n_left = m
-
-        alive = 0
-        for e in range(e_end):
-            if cls[e] == e:
-                alive += 1
         beta0[i] = ncomp
         beta1[i] = alive - gf2_rank_rows3(left, n_left)
     return beta0, beta1

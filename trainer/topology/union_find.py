@@ -17,6 +17,21 @@ def find(parent: NDArray[np.int32], x: int) -> int:
     return x
 
 
+@numba.njit(cache=True, inline="always")
+def find_or_zero(
+    parent: NDArray[np.int32], known_zero: NDArray[np.uint8], x: int, zero: int
+) -> int:
+    """Root of ``x`` in the class forest of the edge elimination, ``zero`` when the class
+    is zero; ``known_zero[x]`` (a byte per edge, set once an edge is known to be zero:
+    zero is absorbing) answers without walking the forest."""
+    if known_zero[x]:
+        return zero
+    while parent[x] != x:
+        parent[x] = parent[parent[x]]
+        x = parent[x]
+    return x
+
+
 @numba.njit(cache=True, nogil=True)
 def components_per_level(
     n: int, lo: NDArray[np.int32], hi: NDArray[np.int32], level_end: NDArray[np.int64]
