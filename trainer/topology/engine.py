@@ -286,6 +286,7 @@ def _betti_kernel(  # noqa: PLR0917 (compiled kernel, positional arguments)
                             mlev[w] = j
                 # the triangles (a, b, w): b's lower neighbours first (w < a among
                 # them: both other edges already visited, mostly zero), then the upper
+                root = find_or_zero(cls, known_zero, kv, zero)  # not zero (checked above)
                 complete = True
                 for side in range(2):
                     for j in range(i + 1):
@@ -309,13 +310,31 @@ def _betti_kernel(  # noqa: PLR0917 (compiled kernel, positional arguments)
                                 continue  # all three edges old: used at a smaller radius
                             if handled[f1] == i or handled[f2] == i:
                                 continue  # visited from another edge already
+                            if known_zero[f1] or known_zero[f2]:
+                                # the row is {root, class of the other edge}: no other look-up
+                                y = find_or_zero(
+                                    cls, known_zero, f2 if known_zero[f1] else f1, zero
+                                )
+                                if y == root:
+                                    continue  # reduces to nothing
+                                alive -= 1
+                                if y == zero:
+                                    cls[root] = zero
+                                    known_zero[root] = 1
+                                    known_zero[kv] = 1
+                                    complete = False
+                                    break
+                                cls[root] = y  # two classes: one union
+                                root = y
+                                continue
                             k, x, y, z = _apply_row(cls, known_zero, kv, f1, f2, zero)
                             if k == 3:
                                 left, n_left = _keep_row(left, n_left, x, y, z)
                                 continue
                             if k > 0:
                                 alive -= 1
-                            if find_or_zero(cls, known_zero, kv, zero) == zero:
+                            root = find_or_zero(cls, known_zero, kv, zero)
+                            if root == zero:
                                 known_zero[kv] = 1
                                 complete = False
                                 break
