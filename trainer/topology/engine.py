@@ -21,7 +21,9 @@ organised so that almost every step is a union-find operation:
   total (edges of the radius, minus one per forest edge and per pivot).
 
 Zero is absorbing: an edge in the zero class stays there. A byte per edge
-(``known_zero``) records it, so most class look-ups touch 1 byte, not the class forest.
+(``known_zero``) records it, so most class look-ups touch 1 byte, not the class forest;
+a row with a known-zero edge is {visiting edge's root, the third edge's class}, decided
+by one look-up (the visiting edge's root is kept while it visits).
 
 Which rows must be looked at: a triangle all of whose edges are in the zero class is a
 sum of rows already used, so it can be skipped. The kernel numbers the edges by (lower
@@ -165,6 +167,9 @@ def _betti_kernel(  # noqa: PLR0917 (compiled kernel, positional arguments)
     zero = n_edges
     nl = n_levels
     gstart, newid, upper = _group_by_lower_vertex(n, lo, hi, starts, nl)
+    level_of = np.empty(n_edges, np.uint8)  # level of each own edge id
+    for key in range(n * nl):
+        level_of[gstart[key]:gstart[key + 1]] = key % nl
 
     vpar = np.arange(n).astype(np.int32)
     vsize = np.ones(n, np.int32)
@@ -174,9 +179,7 @@ def _betti_kernel(  # noqa: PLR0917 (compiled kernel, positional arguments)
     known_zero[zero] = 1
     handled = np.full(n_edges, -1, np.int8)
     # marks of a's neighbourhood (fallback) and of the apex's neighbourhood (cone)
-    stamp = np.full(n, -1, np.int32)
-    meid = np.empty(n, np.int32)
-    mlev = np.empty(n, np.int8)
+    mark = np.full(n, -1, np.int64)  # (group stamp << 32) | edge id
     cur = 0
     astamp = np.full(n, -1, np.int32)
     ameid = np.empty(n, np.int32)
@@ -276,14 +279,10 @@ def _betti_kernel(  # noqa: PLR0917 (compiled kernel, positional arguments)
                     for j in range(i + 1):
                         for f in range(starts[j * n + a], starts[j * n + a + 1]):
                             w = lo[f]
-                            stamp[w] = cur
-                            meid[w] = newid[f]
-                            mlev[w] = j
+                            mark[w] = (cur << 32) | newid[f]
                         for f in range(gstart[a * nl + j], gstart[a * nl + j + 1]):
                             w = upper[f]
-                            stamp[w] = cur
-                            meid[w] = f
-                            mlev[w] = j
+                            mark[w] = (cur << 32) | f
                 # the triangles (a, b, w): b's lower neighbours first (w < a among
                 # them: both other edges already visited, mostly zero), then the upper
                 root = find_or_zero(cls, known_zero, kv, zero)  # not zero (checked above)
@@ -303,10 +302,11 @@ def _betti_kernel(  # noqa: PLR0917 (compiled kernel, positional arguments)
                             else:
                                 w = upper[p]
                                 f2 = p
-                            if stamp[w] != cur:
+                            mw = mark[w]
+                            if (mw >> 32) != cur:
                                 continue
-                            f1 = meid[w]
-                            if not fresh and lev_e < i and mlev[w] < i and j < i:
+                            f1 = mw & 0xFFFFFFFF
+                            if not fresh and lev_e < i and j < i and level_of[f1] < i:
                                 continue  # all three edges old: used at a smaller radius
                             if handled[f1] == i or handled[f2] == i:
                                 continue  # visited from another edge already
