@@ -171,10 +171,10 @@ def _betti_kernel(  # noqa: PLR0917 (compiled kernel, positional arguments)
     for key in range(n * nl):
         level_of[gstart[key]:gstart[key + 1]] = key % nl
 
-    vpar = np.arange(n).astype(np.int32)
+    vpar = np.arange(n, dtype=np.int32)
     vsize = np.ones(n, np.int32)
     ncomp = n
-    cls = np.arange(n_edges + 1).astype(np.int32)
+    cls = np.arange(n_edges + 1, dtype=np.int32)
     known_zero = np.zeros(n_edges + 1, np.uint8)
     known_zero[zero] = 1
     handled = np.full(n_edges, -1, np.int8)
@@ -207,15 +207,18 @@ def _betti_kernel(  # noqa: PLR0917 (compiled kernel, positional arguments)
         alive += starts[(i + 1) * n] - starts[first_level * n]
         # spanning forest (union by size): the first edge joining two components is zero
         for b in range(n):
+            rb = find(vpar, b)  # the root of b's component, kept up to date
             for j in range(first_level, i + 1):
                 for e in range(starts[j * n + b], starts[j * n + b + 1]):
                     ra = find(vpar, lo[e])
-                    rb = find(vpar, b)
                     if ra != rb:
                         if vsize[ra] < vsize[rb]:
-                            ra, rb = rb, ra
-                        vpar[rb] = ra
-                        vsize[ra] += vsize[rb]
+                            vpar[ra] = rb
+                            vsize[rb] += vsize[ra]
+                        else:
+                            vpar[rb] = ra
+                            vsize[ra] += vsize[rb]
+                            rb = ra
                         ncomp -= 1
                         k = newid[e]
                         cls[k] = zero
