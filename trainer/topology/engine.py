@@ -131,10 +131,11 @@ def _keep_row(
 @numba.njit(cache=True, nogil=True)
 def _group_by_lower_vertex(
     n: int, lo: NDArray[np.int32], hi: NDArray[np.int32], starts: NDArray[np.int64], n_levels: int
-) -> tuple[NDArray[np.int64], NDArray[np.int32], NDArray[np.int32]]:
+) -> tuple[NDArray[np.int64], NDArray[np.uint32], NDArray[np.uint32]]:
     """The kernel's own edge ids: grouped by (lower vertex a, level j), a group being
     ``gstart[a*L + j] .. gstart[a*L + j + 1]`` (so a's upper edges of all levels <= i are
-    one range). Returns (gstart, newid: EdgeSet id -> own id, upper end of each own id)."""
+    one range). Returns (gstart, newid: EdgeSet id -> own id, upper end of each own id),
+    unsigned (ids < 2**31: indexing with them needs no negative-index fix-up)."""
     n_edges = lo.shape[0]
     gcount = np.zeros(n * n_levels + 1, np.int64)
     for lv in range(n_levels):
@@ -142,8 +143,8 @@ def _group_by_lower_vertex(
             gcount[lo[e] * n_levels + lv + 1] += 1
     gstart = np.cumsum(gcount)
     fill = gstart[:-1].copy()
-    newid = np.empty(n_edges, np.int32)
-    upper = np.empty(n_edges, np.int32)
+    newid = np.empty(n_edges, np.uint32)
+    upper = np.empty(n_edges, np.uint32)
     for lv in range(n_levels):
         for e in range(starts[lv * n], starts[(lv + 1) * n]):
             key = lo[e] * n_levels + lv
@@ -167,9 +168,8 @@ def _betti_kernel(  # noqa: PLR0917 (compiled kernel, positional arguments)
     zero = n_edges
     nl = n_levels
     gstart, newid, upper = _group_by_lower_vertex(n, lo, hi, starts, nl)
-    level_of = np.empty(n_edges, np.uint8)  # level of each own edge id
-    for key in range(n * nl):
-        level_of[gstart[key]:gstart[key + 1]] = key % nl
+    # vertex and edge ids as unsigned: indexing with them needs no negative-index fix-up
+    lo_u = lo.view(np.uint32)
 
     vpar = np.arange(n, dtype=np.int32)
     vsize = np.ones(n, np.int32)
@@ -179,7 +179,8 @@ def _betti_kernel(  # noqa: PLR0917 (compiled kernel, positional arguments)
     known_zero[zero] = 1
     handled = np.full(n_edges, -1, np.int8)
     # marks of a's neighbourhood (fallback) and of the apex's neighbourhood (cone)
-    mark = np.full(n, -1, np.int64)  # (group stamp << 32) | edge id
+    # a's neighbourhood: (group stamp << 33) | (edge of level i << 32) | edge id
+    mark = np.full(n, -1, np.int64)
     cur = 0
     astamp = np.full(n, -1, np.int32)
     ameid = np.empty(n, np.int32)
@@ -210,7 +211,7 @@ def _betti_kernel(  # noqa: PLR0917 (compiled kernel, positional arguments)
             rb = find(vpar, b)  # the root of b's component, kept up to date
             for j in range(first_level, i + 1):
                 for e in range(starts[j * n + b], starts[j * n + b + 1]):
-                    ra = find(vpar, lo[e])
+                    ra = find(vpar, lo_u[e])
                     if ra != rb:
                         if vsize[ra] < vsize[rb]:
                             vpar[ra] = rb
@@ -249,14 +250,14 @@ def _betti_kernel(  # noqa: PLR0917 (compiled kernel, positional arguments)
                         if p0 < starts[j * n + a + 1]:
                             fac = newid[p0]
                             if find_or_zero(cls, known_zero, fac, zero) == zero:
-                                c = lo[p0]
+                                c = lo_u[p0]
                                 if c != last_apex:
                                     acur += 1
                                     last_apex = c
                                     for jj in range(i + 1):
                                         q0 = starts[jj * n + c]
                                         for f in range(q0, starts[jj * n + c + 1]):
-                                            w = lo[f]
+                                            w = lo_u[f]
                                             astamp[w] = acur
                                             ameid[w] = newid[f]
                                         q0 = gstart[c * nl + jj]
@@ -280,12 +281,11 @@ def _betti_kernel(  # noqa: PLR0917 (compiled kernel, positional arguments)
                     marked = True
                     cur += 1
                     for j in range(i + 1):
+                        tag = (cur << 33) | (np.int64(j == i) << 32)
                         for f in range(starts[j * n + a], starts[j * n + a + 1]):
-                            w = lo[f]
-                            mark[w] = (cur << 32) | newid[f]
+                            mark[lo_u[f]] = tag | newid[f]
                         for f in range(gstart[a * nl + j], gstart[a * nl + j + 1]):
-                            w = upper[f]
-                            mark[w] = (cur << 32) | f
+                            mark[upper[f]] = tag | f
                 # the triangles (a, b, w): b's lower neighbours first (w < a among
                 # them: both other edges already visited, mostly zero), then the upper
                 root = find_or_zero(cls, known_zero, kv, zero)  # not zero (checked above)
@@ -300,17 +300,19 @@ def _betti_kernel(  # noqa: PLR0917 (compiled kernel, positional arguments)
                             p1 = gstart[b * nl + j + 1]
                         for p in range(p0, p1):
                             if side == 0:
-                                w = lo[p]
+                                w = lo_u[p]
                                 f2 = newid[p]
                             else:
                                 w = upper[p]
                                 f2 = p
                             mw = mark[w]
-                            if (mw >> 32) != cur:
+                            if (mw >> 33) != cur:
                                 continue
                             f1 = mw & 0xFFFFFFFF
-                            if not fresh and lev_e < i and j < i and level_of[f1] < i:
-                                continue  # all three edges old: used at a smaller radius
+                            if not fresh and lev_e < i and j < i and not (mw >> 32) & 1:
+                                # all three edges old (the mark holds whether (a, w) is
+                                # of level i): used at a smaller radius
+                                continue
                             if handled[f1] == i or handled[f2] == i:
                                 continue  # visited from another edge already
                             if known_zero[f1] or known_zero[f2]:
