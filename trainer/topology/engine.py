@@ -20,10 +20,12 @@ organised so that almost every step is a union-find operation:
 * beta1 = (alive classes) - rank(leftover rows); the alive count is kept as a running
   total (edges of the radius, minus one per forest edge and per pivot).
 
-Zero is absorbing: an edge in the zero class stays there. A byte per edge
+Zero is absorbing: an edge in the zero class stays there. Bit 0 of a byte per edge
 (``known_zero``) records it, so most class look-ups touch 1 byte, not the class forest;
 a row with a known-zero edge is {visiting edge's root, the third edge's class}, decided
-by one look-up (the visiting edge's root is kept while it visits).
+by one look-up (the visiting edge's root is kept while it visits). Bit 1 of the same
+byte records that the edge visited all of its triangles at the current radius (cleared
+at each radius), so a row's two other edges cost two byte loads for both questions.
 
 Which rows must be looked at: a triangle all of whose edges are in the zero class is a
 sum of rows already used, so it can be skipped. The kernel numbers the edges by (lower
@@ -107,7 +109,7 @@ def _apply_row(  # noqa: PLR0917 (compiled helper, positional arguments)
         k += 1
     if k == 1:
         cls[u] = zero
-        known_zero[u] = 1
+        known_zero[u] |= 1
     elif k == 2:
         cls[u] = v
     return k, x, y, z
@@ -177,7 +179,6 @@ def _betti_kernel(  # noqa: PLR0917 (compiled kernel, positional arguments)
     cls = np.arange(n_edges + 1, dtype=np.int32)
     known_zero = np.zeros(n_edges + 1, np.uint8)
     known_zero[zero] = 1
-    handled = np.full(n_edges, -1, np.int8)
     # marks of a's neighbourhood (fallback) and of the apex's neighbourhood (cone)
     # a's neighbourhood: (group stamp << 33) | (edge of level i << 32) | edge id
     mark = np.full(n, -1, np.int64)
@@ -223,20 +224,23 @@ def _betti_kernel(  # noqa: PLR0917 (compiled kernel, positional arguments)
                         ncomp -= 1
                         k = newid[e]
                         cls[k] = zero
-                        known_zero[k] = 1
+                        known_zero[k] |= 1
                         alive -= 1
 
         # every edge (a, b) outside the zero class, by lower vertex a, visits its triangles
+        # (the "visited all of its triangles" bits of the previous radius cleared first)
+        for e in range(n_edges):
+            known_zero[e] &= 1
         last_apex = -1
         for a in range(n):
             marked = False
             apex_state = 0  # 0: not chosen yet, 1: apex marked, 2: no apex
             lev_e = 0
             for kv in range(gstart[a * nl], gstart[a * nl + i + 1]):
-                if known_zero[kv]:
+                if known_zero[kv] & 1:
                     continue
                 if find_or_zero(cls, known_zero, kv, zero) == zero:
-                    known_zero[kv] = 1
+                    known_zero[kv] |= 1
                     continue
                 while gstart[a * nl + lev_e + 1] <= kv:
                     lev_e += 1
@@ -270,11 +274,11 @@ def _betti_kernel(  # noqa: PLR0917 (compiled kernel, positional arguments)
                 if apex_state == 1 and astamp[b] == acur:
                     # the triangle (a, b, c): (a, c) is zero; if (b, c) is too, kv dies
                     fcb = ameid[b]
-                    if known_zero[fcb] or find_or_zero(cls, known_zero, fcb, zero) == zero:
+                    if find_or_zero(cls, known_zero, fcb, zero) == zero:
                         r = find_or_zero(cls, known_zero, kv, zero)
                         cls[r] = zero
-                        known_zero[r] = 1
-                        known_zero[kv] = 1
+                        known_zero[r] |= 1
+                        known_zero[kv] |= 1
                         alive -= 1
                         continue
                 if not marked:
@@ -313,20 +317,20 @@ def _betti_kernel(  # noqa: PLR0917 (compiled kernel, positional arguments)
                                 # all three edges old (the mark holds whether (a, w) is
                                 # of level i): used at a smaller radius
                                 continue
-                            if handled[f1] == i or handled[f2] == i:
+                            s1 = known_zero[f1]
+                            s2 = known_zero[f2]
+                            if (s1 | s2) & 2:
                                 continue  # visited from another edge already
-                            if known_zero[f1] or known_zero[f2]:
+                            if (s1 | s2) & 1:
                                 # the row is {root, class of the other edge}: no other look-up
-                                y = find_or_zero(
-                                    cls, known_zero, f2 if known_zero[f1] else f1, zero
-                                )
+                                y = find_or_zero(cls, known_zero, f2 if s1 & 1 else f1, zero)
                                 if y == root:
                                     continue  # reduces to nothing
                                 alive -= 1
                                 if y == zero:
                                     cls[root] = zero
-                                    known_zero[root] = 1
-                                    known_zero[kv] = 1
+                                    known_zero[root] |= 1
+                                    known_zero[kv] |= 1
                                     complete = False
                                     break
                                 cls[root] = y  # two classes: one union
@@ -340,7 +344,7 @@ def _betti_kernel(  # noqa: PLR0917 (compiled kernel, positional arguments)
                                 alive -= 1
                             root = find_or_zero(cls, known_zero, kv, zero)
                             if root == zero:
-                                known_zero[kv] = 1
+                                known_zero[kv] |= 1
                                 complete = False
                                 break
                         if not complete:
@@ -348,7 +352,7 @@ def _betti_kernel(  # noqa: PLR0917 (compiled kernel, positional arguments)
                     if not complete:
                         break
                 if complete:
-                    handled[kv] = i
+                    known_zero[kv] |= 2
 
         # re-reduce the rows of three classes until nothing changes
         changed = True

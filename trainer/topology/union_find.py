@@ -22,9 +22,10 @@ def find_or_zero(
     parent: NDArray[np.int32], known_zero: NDArray[np.uint8], x: int, zero: int
 ) -> int:
     """Root of ``x`` in the class forest of the edge elimination, ``zero`` when the class
-    is zero; ``known_zero[x]`` (a byte per edge, set once an edge is known to be zero:
-    zero is absorbing) answers without walking the forest."""
-    if known_zero[x]:
+    is zero; bit 0 of ``known_zero[x]`` (a byte per edge, set once an edge is known to be
+    zero: zero is absorbing) answers without walking the forest. (The kernel keeps other
+    flags in the byte's higher bits.)"""
+    if known_zero[x] & 1:
         return zero
     while parent[x] != x:
         parent[x] = parent[parent[x]]
