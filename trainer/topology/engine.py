@@ -286,10 +286,13 @@ def _betti_kernel(  # noqa: PLR0917 (compiled kernel, positional arguments)
                     cur += 1
                     for j in range(i + 1):
                         tag = (cur << 33) | (np.int64(j == i) << 32)
-                        for f in range(starts[j * n + a], starts[j * n + a + 1]):
+                        f0 = np.uint64(starts[j * n + a])
+                        for f in range(f0, np.uint64(starts[j * n + a + 1])):
                             mark[lo_u[f]] = tag | newid[f]
-                        for f in range(gstart[a * nl + j], gstart[a * nl + j + 1]):
-                            mark[upper[f]] = tag | f
+                        for f in range(
+                            np.uint64(gstart[a * nl + j]), np.uint64(gstart[a * nl + j + 1])
+                        ):
+                            mark[upper[f]] = tag | np.int64(f)
                 # the triangles (a, b, w): b's lower neighbours first (w < a among
                 # them: both other edges already visited, mostly zero), then the upper
                 root = find_or_zero(cls, known_zero, kv, zero)  # not zero (checked above)
@@ -302,13 +305,13 @@ def _betti_kernel(  # noqa: PLR0917 (compiled kernel, positional arguments)
                         else:
                             p0 = gstart[b * nl + j]
                             p1 = gstart[b * nl + j + 1]
-                        for p in range(p0, p1):
+                        for p in range(np.uint64(p0), np.uint64(p1)):  # (unsigned index)
                             if side == 0:
                                 w = lo_u[p]
                                 f2 = newid[p]
                             else:
                                 w = upper[p]
-                                f2 = p
+                                f2 = np.int64(p)
                             mw = mark[w]
                             if (mw >> 33) != cur:
                                 continue
