@@ -59,10 +59,12 @@ class ObjectResult:
     bound_s: float  # pair-enumeration bound of the whole table, per worker
 
 
-def _load() -> str:
+def _load(after_own_run: bool = False) -> str:
     load = os.getloadavg()
     text = ", ".join(f"{v:.2f}" for v in load)
-    if load[0] > 0.5:
+    if after_own_run:
+        text += " (includes this bench's previous object: the 1-minute average lags)"
+    elif load[0] > 0.5:
         text += (f" (busy: load {load[0]:.1f} on {os.cpu_count()} CPUs before this run, "
                  "so the times below are pessimistic)")
     return text
@@ -88,12 +90,13 @@ def bound_time(views: SimViews, pairs: list[tuple[int, int]]) -> tuple[float, fl
     return total, edges / max(1, len(pairs))
 
 
-def bench_object(views: SimViews, n_sample: int, workers: int, seed: int) -> ObjectResult:
+def bench_object(views: SimViews, n_sample: int, workers: int, seed: int,
+                 after_own_run: bool = False) -> ObjectResult:
     name = views.config.object_name
     n_views = len(views.clouds)
     n_total = n_views * (n_views + 1) // 2
     print(views.describe())
-    print(f"  load average before: {_load()}")
+    print(f"  load average before: {_load(after_own_run)}")
     with tempfile.TemporaryDirectory() as tmp:
         npz = save_array_views(Path(tmp) / f"{name}.npz", views.grid, views.clouds,
                                views.voxel_size_m, views.registration_mode)
@@ -178,12 +181,13 @@ def main() -> None:
           f"(not in the rate; the pool's forkserver does the same once)")
     print(f"radii {DEFAULT_RADII_M} m; {n_sample} sampled entries per object, "
           f"{args.workers} workers")
-    results = []
+    results: list[ObjectResult] = []
     for name in names:
         cfg = SimViewsConfig(name, n_yaw, n_pitch, camera_config=args.camera_config,
                              placement=args.placement, seed=args.seed)
         views = load_views(cfg, cache=not args.no_cache)
-        results.append(bench_object(views, n_sample, args.workers, args.seed))
+        results.append(bench_object(views, n_sample, args.workers, args.seed,
+                                    after_own_run=bool(results)))
     if len(results) > 1:
         print("summary (whole table scaled to 20,100 entries):")
         for r in results:
