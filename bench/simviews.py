@@ -49,6 +49,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from trainer.actions import ActionGrid
+from trainer.hashtable.synthetic import pack_clouds, unpack_clouds
 from trainer.tur.transform import apply
 from trainer.tur.union import UnionConfig, filter_cloud
 
@@ -275,11 +276,7 @@ def render(cfg: SimViewsConfig, progress: bool = True) -> tuple[
 
 def _save(path: Path, clouds: dict[int, NDArray[np.float32]], raw: dict[int, int],
           camera: str, render_s: float) -> None:
-    actions = np.array(sorted(clouds), dtype=np.int32)
-    parts = [clouds[int(a)] for a in actions]
-    offsets = np.zeros(len(parts) + 1, dtype=np.int64)
-    offsets[1:] = np.cumsum([len(p) for p in parts])
-    points = np.concatenate(parts) if parts else np.zeros((0, 3), np.float32)
+    actions, offsets, points = pack_clouds(clouds)
     meta = {"camera": camera, "render_s": render_s,
             "raw_points": {str(a): n for a, n in raw.items()}}
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -300,7 +297,7 @@ def _load(path: Path) -> tuple[dict[int, NDArray[np.float32]], dict[int, int], s
         points = np.asarray(z["points"], dtype=np.float32)
         offsets = z["offsets"]
         actions = z["actions"]
-    clouds = {int(a): points[offsets[k]:offsets[k + 1]] for k, a in enumerate(actions)}
+    clouds = unpack_clouds(points, offsets, actions)
     raw = {int(a): int(n) for a, n in meta["raw_points"].items()}
     return clouds, raw, str(meta["camera"]), float(meta["render_s"])
 

@@ -146,12 +146,30 @@ class _OpenArrays:
             offsets = z["offsets"]
             points = z["points"]
             actions = z["actions"]
-        clouds = {
-            int(a): points[offsets[k] : offsets[k + 1]] for k, a in enumerate(actions)
-        }
+        clouds = unpack_clouds(points, offsets, actions)
         grid = ActionGrid(int(meta["n_yaw"]), int(meta["n_pitch"]))
         cfg = ArrayViewConfig(meta["voxel_size_m"], str(meta["registration_mode"]))
         return SyntheticObjectViews(object_name, str(meta["content_key"]), grid, clouds, cfg)
+
+
+def pack_clouds(
+    clouds: dict[int, NDArray[np.float32]],
+) -> tuple[NDArray[np.int32], NDArray[np.int64], NDArray[np.float32]]:
+    """(actions, offsets, points): the clouds in increasing action order, concatenated;
+    cloud k is ``points[offsets[k]:offsets[k + 1]]`` (inverse: :func:`unpack_clouds`)."""
+    actions = np.array(sorted(clouds), dtype=np.int32)
+    parts = [np.asarray(clouds[int(a)], dtype=np.float32) for a in actions]
+    offsets = np.zeros(len(parts) + 1, dtype=np.int64)
+    offsets[1:] = np.cumsum([len(p) for p in parts])
+    points = np.concatenate(parts) if parts else np.zeros((0, 3), np.float32)
+    return actions, offsets, points
+
+
+def unpack_clouds(
+    points: NDArray[np.float32], offsets: NDArray[np.int64], actions: NDArray[np.int32]
+) -> dict[int, NDArray[np.float32]]:
+    """The clouds of :func:`pack_clouds`, by action (views into ``points``)."""
+    return {int(a): points[offsets[k] : offsets[k + 1]] for k, a in enumerate(actions)}
 
 
 def save_array_views(
@@ -162,11 +180,7 @@ def save_array_views(
     registration_mode: str,
 ) -> Path:
     """Write one object's views (``path`` named ``<object>.npz``) for :class:`ArraySource`."""
-    actions = np.array(sorted(clouds), dtype=np.int32)
-    parts = [np.asarray(clouds[int(a)], dtype=np.float32) for a in actions]
-    offsets = np.zeros(len(parts) + 1, dtype=np.int64)
-    offsets[1:] = np.cumsum([len(p) for p in parts])
-    points = np.concatenate(parts) if parts else np.zeros((0, 3), np.float32)
+    actions, offsets, points = pack_clouds(clouds)
     digest = hashlib.sha256(points.tobytes() + actions.tobytes()).hexdigest()
     meta = {
         "n_yaw": grid.n_yaw,
