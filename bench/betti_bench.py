@@ -40,6 +40,7 @@ from scipy.sparse import coo_matrix
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # for bench.simviews
 
+from bench.machine import describe_machine
 from trainer.topology import DEFAULT_RADII_M, BettiNumbers, compute_betti
 from trainer.topology.edges import as_points, candidate_pairs, edge_lengths, edge_levels
 from trainer.topology.reference import ripser_betti_raw
@@ -168,6 +169,7 @@ def main() -> None:
         have_gph = False
     compute_betti(np.zeros((4, 3)))  # compile / load the kernels before forking
 
+    print(describe_machine())
     print(f"radii {R} m; {reps} runs per method (ripser.py / giotto-ph: "
           f"{max(1, reps // 2)}); giotto-ph {'2 threads' if have_gph else 'not installed'}; "
           f"load average {', '.join(f'{v:.2f}' for v in os.getloadavg())} "

@@ -39,6 +39,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from bench.machine import describe_machine
 from bench.simviews import PLACEMENTS, SimViews, SimViewsConfig, load_views
 from trainer.hashtable import HashConfig, HashDB, LocalPoolExecutor, run
 from trainer.hashtable.synthetic import ArraySource, save_array_views
@@ -175,6 +176,7 @@ def main() -> None:
     n_yaw, n_pitch = (5, 4) if args.quick else (20, 10)
     n_sample = args.entries or (40 if args.quick else 400)
 
+    print(describe_machine())
     t0 = time.perf_counter()
     warm_up()
     print(f"numba kernels loaded/compiled in this process: {time.perf_counter() - t0:.2f} s "
