@@ -88,9 +88,26 @@ def test_kernel_modes_agree_on_a_fine_radius_ladder() -> None:
     radii = tuple(float(r) for r in np.linspace(0.001, 0.003, 7))
     edges = build_edges(as_points(cloud), radii)
     args = (edges.n_points, edges.lo, edges.hi, edges.starts, len(radii))
-    inc0, inc1 = _betti_kernel(*args, False)
-    fr0, fr1 = _betti_kernel(*args, True)
+    inc0, inc1, _ = _betti_kernel(*args, False)
+    fr0, fr1, _ = _betti_kernel(*args, True)
     assert np.array_equal(inc0, fr0) and np.array_equal(inc1, fr1)
     ref = ripser_betti(cloud, radii)
     assert tuple(int(v) for v in inc1) == ref.beta1
     assert tuple(int(v) for v in inc0) == ref.beta0
+
+
+@pytest.mark.parametrize(("name", "cloud"), UNIONS, ids=[name for name, _ in UNIONS])
+def test_the_witness_rule_skips_rows_and_changes_no_number(name: str, cloud: np.ndarray) -> None:
+    # the rule is sound (see the module docstring): the kernel with it, without it and
+    # from scratch at every radius agree; and on these dense unions it does fire
+    edges = build_edges(as_points(cloud), RADII)
+    args = (edges.n_points, edges.lo, edges.hi, edges.starts, len(RADII))
+    results = {}
+    for fresh in (False, True):
+        for witness in (False, True):
+            b0, b1, skipped = _betti_kernel(*args, fresh, witness)
+            results[fresh, witness] = (tuple(b0), tuple(b1))
+            assert (skipped > 0) == witness, (name, fresh, witness, skipped)
+    assert len(set(results.values())) == 1, (name, results)
+    ref = ripser_betti(cloud, RADII)
+    assert results[False, True] == (ref.beta0, ref.beta1), name

@@ -41,6 +41,17 @@ first triangle tried almost always the one that kills the edge:
 * otherwise the triangles (a, b, w) are tried with w among b's lower neighbours first
   (for w < a both other edges were visited before, so are mostly zero).
 
+The witness rule skips most of the rest. If some vertex t < min(x, y, z) is adjacent to
+all three vertices of a triangle (x, y, z), the tetrahedron (t, x, y, z) is in the flag
+complex and the boundary of its boundary vanishes: the row of (x, y, z) is the sum of
+the rows of (t, x, y), (t, x, z) and (t, y, z), whose least vertex t is smaller. By
+induction on the least vertex, every triangle is then in the span of the rows used, as
+long as each of those three is (used, all zero, or skipped by this same rule). The
+witness tried is a's apex c (c < a < b): for an edge (a, b) with b in N(c), every
+triangle (a, b, w) with w in N(c) and w > c is skipped (about half of the rows the
+scans would apply on unions of two views). Only rows are skipped, never edges; an edge
+that completes its visit has still looked at every triangle.
+
 The radii are nested, so the state carries from one radius to the next: only the new
 edges and triangles are added (a triangle of a smaller radius was used, or was all zero,
 then). ``fresh`` computes each radius from scratch instead (a cross-check).
@@ -165,7 +176,12 @@ def _betti_kernel(  # noqa: PLR0917 (compiled kernel, positional arguments)
     starts: NDArray[np.int64],
     n_levels: int,
     fresh: bool,
-) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    witness: bool = True,
+) -> tuple[NDArray[np.int64], NDArray[np.int64], int]:
+    """(beta0, beta1) per level, and how many triangles the witness rule skipped.
+
+    ``fresh``: every level from scratch; ``witness``: apply the witness rule (off only
+    to cross-check it)."""
     n_edges = lo.shape[0]
     zero = n_edges
     nl = n_levels
@@ -190,6 +206,8 @@ def _betti_kernel(  # noqa: PLR0917 (compiled kernel, positional arguments)
     n_left = 0
     beta0 = np.empty(nl, np.int64)
     beta1 = np.empty(nl, np.int64)
+    apex_c = np.int64(-1)
+    n_skipped = 0  # triangles skipped by the witness rule
     alive = 0  # edges of levels <= i minus the pivots so far (forest edges, rows of 1-2)
 
     for i in range(nl):
@@ -246,29 +264,32 @@ def _betti_kernel(  # noqa: PLR0917 (compiled kernel, positional arguments)
                     lev_e += 1
                 b = upper[kv]
                 if apex_state == 0:
-                    # the apex c: a's lower neighbour by its shortest edge, if that edge
-                    # is zero; N(c) is marked once for the group (kept for the next one)
+                    # the apex c: a's lower neighbour by its shortest edge; N(c) is marked
+                    # once for the group (kept for the next one). It cones (a, b) off
+                    # when (a, c) is zero, and is the witness of the rule below always.
                     apex_state = 2
                     for j in range(i + 1):
                         p0 = starts[j * n + a]
                         if p0 < starts[j * n + a + 1]:
                             fac = newid[p0]
+                            c = lo_u[p0]
+                            if c != last_apex:
+                                acur += 1
+                                last_apex = c
+                                for jj in range(i + 1):
+                                    q0 = starts[jj * n + c]
+                                    for f in range(q0, starts[jj * n + c + 1]):
+                                        w = lo_u[f]
+                                        astamp[w] = acur
+                                        ameid[w] = newid[f]
+                                    q0 = gstart[c * nl + jj]
+                                    for f in range(q0, gstart[c * nl + jj + 1]):
+                                        w = upper[f]
+                                        astamp[w] = acur
+                                        ameid[w] = f
+                            apex_c = np.int64(c)
+                            apex_state = 3
                             if find_or_zero(cls, known_zero, fac, zero) == zero:
-                                c = lo_u[p0]
-                                if c != last_apex:
-                                    acur += 1
-                                    last_apex = c
-                                    for jj in range(i + 1):
-                                        q0 = starts[jj * n + c]
-                                        for f in range(q0, starts[jj * n + c + 1]):
-                                            w = lo_u[f]
-                                            astamp[w] = acur
-                                            ameid[w] = newid[f]
-                                        q0 = gstart[c * nl + jj]
-                                        for f in range(q0, gstart[c * nl + jj + 1]):
-                                            w = upper[f]
-                                            astamp[w] = acur
-                                            ameid[w] = f
                                 apex_state = 1
                             break
                 if apex_state == 1 and astamp[b] == acur:
@@ -296,6 +317,10 @@ def _betti_kernel(  # noqa: PLR0917 (compiled kernel, positional arguments)
                 # the triangles (a, b, w): b's lower neighbours first (w < a among
                 # them: both other edges already visited, mostly zero), then the upper
                 root = find_or_zero(cls, known_zero, kv, zero)  # not zero (checked above)
+                # the witness rule: when the apex c (< a) is adjacent to b, a triangle
+                # (a, b, w) with w in N(c), w > c, is the sum of three triangles with the
+                # smaller least vertex c, so it can be skipped (see the module docstring)
+                wit = witness and apex_state != 2 and astamp[b] == acur
                 complete = True
                 for side in range(2):
                     for j in range(i + 1):
@@ -314,6 +339,9 @@ def _betti_kernel(  # noqa: PLR0917 (compiled kernel, positional arguments)
                                 f2 = np.int64(p)
                             mw = mark[w]
                             if (mw >> 33) != cur:
+                                continue
+                            if wit and astamp[w] == acur and w > apex_c:
+                                n_skipped += 1
                                 continue
                             f1 = mw & 0xFFFFFFFF
                             if not fresh and lev_e < i and j < i and not (mw >> 32) & 1:
@@ -375,7 +403,7 @@ def _betti_kernel(  # noqa: PLR0917 (compiled kernel, positional arguments)
             n_left = m
         beta0[i] = ncomp
         beta1[i] = alive - gf2_rank_rows3(left, n_left)
-    return beta0, beta1
+    return beta0, beta1, n_skipped
 
 
 def _prepare(points_m: ArrayLike, radii_m: Sequence[float]) -> tuple[
@@ -415,7 +443,7 @@ def _compute(points_m: ArrayLike, radii_m: Sequence[float], *, per_radius: bool)
         zeros = tuple(0 for _ in radii)
         return BettiNumbers(radii_m=radii, beta0=zeros, beta1=zeros, n_points=0)
     edges = build_edges(pts, radii)
-    b0, b1 = _betti_kernel(n, edges.lo, edges.hi, edges.starts, len(radii), per_radius)
+    b0, b1, _ = _betti_kernel(n, edges.lo, edges.hi, edges.starts, len(radii), per_radius)
     return BettiNumbers(
         radii_m=radii,
         beta0=tuple(int(v) for v in b0),
