@@ -206,7 +206,6 @@ def _betti_kernel(  # noqa: PLR0917 (compiled kernel, positional arguments)
     n_left = 0
     beta0 = np.empty(nl, np.int64)
     beta1 = np.empty(nl, np.int64)
-    apex_c = np.int64(-1)
     n_skipped = 0  # triangles skipped by the witness rule
     alive = 0  # edges of levels <= i minus the pivots so far (forest edges, rows of 1-2)
 
@@ -276,18 +275,12 @@ def _betti_kernel(  # noqa: PLR0917 (compiled kernel, positional arguments)
                             if c != last_apex:
                                 acur += 1
                                 last_apex = c
-                                for jj in range(i + 1):
-                                    q0 = starts[jj * n + c]
-                                    for f in range(q0, starts[jj * n + c + 1]):
-                                        w = lo_u[f]
-                                        astamp[w] = acur
-                                        ameid[w] = newid[f]
-                                    q0 = gstart[c * nl + jj]
-                                    for f in range(q0, gstart[c * nl + jj + 1]):
-                                        w = upper[f]
-                                        astamp[w] = acur
-                                        ameid[w] = f
-                            apex_c = np.int64(c)
+                                # only c's upper neighbours: every vertex asked about
+                                # (b > a > c, and w > c in the witness rule) is one
+                                for f in range(gstart[c * nl], gstart[c * nl + i + 1]):
+                                    w = upper[f]
+                                    astamp[w] = acur
+                                    ameid[w] = f
                             apex_state = 3
                             if find_or_zero(cls, known_zero, fac, zero) == zero:
                                 apex_state = 1
@@ -340,7 +333,7 @@ def _betti_kernel(  # noqa: PLR0917 (compiled kernel, positional arguments)
                             mw = mark[w]
                             if (mw >> 33) != cur:
                                 continue
-                            if wit and astamp[w] == acur and w > apex_c:
+                            if wit and astamp[w] == acur:  # (so w > c)
                                 n_skipped += 1
                                 continue
                             f1 = mw & 0xFFFFFFFF
