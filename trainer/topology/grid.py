@@ -293,6 +293,8 @@ def _grid_edges(  # noqa: PLR0917 (compiled kernel, positional arguments)
     starts = np.zeros(n_levels * n + 1, np.int64)
     near_a = np.empty(widest, np.int32)  # the candidates of one group within t_max
     near_d2 = np.empty(widest, np.float64)
+    best_d2 = np.empty(n_levels, np.float64)  # per level: b's shortest edge so far
+    best_p = np.empty(n_levels, np.int64)  # and its position in buf
     for cb in range(n_cells):
         sb = cell_start[cb]
         kb = cell_start[cb + 1] - sb
@@ -318,6 +320,8 @@ def _grid_edges(  # noqa: PLR0917 (compiled kernel, positional arguments)
             zb = z[b]
             for lv in range(n_levels):
                 starts[lv * n + b] = fill[lv]
+                best_d2[lv] = np.inf
+                best_p[lv] = fill[lv]
             for q in range(pstart[cb], pstart[cb + 1]):
                 c = plist[q]
                 end = b if c == cb else cell_start[c + 1]
@@ -338,22 +342,14 @@ def _grid_edges(  # noqa: PLR0917 (compiled kernel, positional arguments)
                     p = fill[lv]
                     buf[lv * cap + p] = near_a[k]
                     fill[lv] = p + 1
+                    if d2 < best_d2[lv]:  # the first shortest of the bucket so far
+                        best_d2[lv] = d2
+                        best_p[lv] = p
             for lv in range(n_levels):  # the shortest edge of each bucket first
+                u = lv * cap
                 s = starts[lv * n + b]
-                if fill[lv] - s > 1:
-                    best = s
-                    best_d2 = np.inf
-                    for p in range(s, fill[lv]):
-                        a = buf[lv * cap + p]
-                        dx = x[a] - xb
-                        dy = y[a] - yb
-                        dz = z[a] - zb
-                        d2 = (dx * dx + dy * dy) + dz * dz
-                        if d2 < best_d2:
-                            best_d2 = d2
-                            best = p
-                    u = lv * cap
-                    buf[u + s], buf[u + best] = buf[u + best], buf[u + s]
+                best = best_p[lv]
+                buf[u + s], buf[u + best] = buf[u + best], buf[u + s]
     total = 0
     for lv in range(n_levels):
         total += fill[lv]
