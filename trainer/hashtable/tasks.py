@@ -2,7 +2,9 @@
 
 A task names its views (source spec, object, content key, actions) but carries no
 clouds: the worker opens the source itself and keeps the last objects' views in memory,
-so consecutive tasks of one object cost one load.
+so consecutive tasks of one object cost one load. Each view also keeps its own edges
+once enumerated (:func:`~trainer.topology.views.prepare_view`, on a grid shared by the
+object's views), so a union only searches the pairs between its two views.
 """
 
 from __future__ import annotations
@@ -16,10 +18,44 @@ import numpy as np
 from trainer.errors import DataError
 from trainer.hashtable.db import Entry
 from trainer.hashtable.sources import ObjectViewsLike, ViewSourceSpec
-from trainer.topology import compute_betti
+from trainer.topology import BettiNumbers, compute_betti
+from trainer.topology.views import (
+    ViewEdges,
+    prepare_view,
+    shared_origin,
+    union_betti,
+    view_betti,
+)
 
 _CACHE_OBJECTS = 2
 _views_cache: OrderedDict[tuple[str, str, str], ObjectViewsLike] = OrderedDict()
+_ViewKey = tuple[str, str, str, tuple[float, ...], int]
+
+
+class _PreparedViews:
+    """Prepared views, least recently used first, holding at most ``max_bytes``."""
+
+    def __init__(self, max_bytes: int) -> None:
+        self.max_bytes = max_bytes
+        self.views: OrderedDict[_ViewKey, ViewEdges] = OrderedDict()
+        self.nbytes = 0
+
+    def get(self, key: _ViewKey) -> ViewEdges | None:
+        hit = self.views.get(key)
+        if hit is not None:
+            self.views.move_to_end(key)
+        return hit
+
+    def put(self, key: _ViewKey, view: ViewEdges) -> None:
+        self.views[key] = view
+        self.nbytes += view.nbytes
+        while self.nbytes > self.max_bytes and len(self.views) > 2:  # keep a and b
+            _, old = self.views.popitem(last=False)
+            self.nbytes -= old.nbytes
+
+
+_prepared = _PreparedViews(1 << 30)  # per worker process
+_origins: dict[tuple[str, str, str], tuple[float, float, float]] = {}
 
 
 @dataclass(frozen=True)
@@ -58,17 +94,44 @@ def object_views(source: ViewSourceSpec, name: str, content_key: str) -> ObjectV
     return views
 
 
+def prepared_view(task: PairTask, views: ObjectViewsLike, action: int) -> ViewEdges:
+    """View ``action`` of the task's object with its own edges, from this process's cache
+    or prepared now (on the grid shared by all the object's views)."""
+    obj = (task.source.key, task.object_name, task.content_key)
+    key = (*obj, tuple(task.radii_m), action)
+    hit = _prepared.get(key)
+    if hit is not None:
+        return hit
+    origin = _origins.get(obj)
+    if origin is None:
+        origin = _origins[obj] = shared_origin(list(views.clouds.values()))
+    view = prepare_view(views.clouds[action], task.radii_m, origin)
+    _prepared.put(key, view)
+    return view
+
+
+def pair_betti(task: PairTask, views: ObjectViewsLike, b: int) -> BettiNumbers:
+    """Betti numbers of the union of views ``task.a`` and ``b`` (view a alone when
+    b == a): from the prepared views, exactly :func:`compute_betti` of the concatenated
+    cloud (which is the fallback when a view does not fit the shared grid)."""
+    try:
+        va = prepared_view(task, views, task.a)
+        return view_betti(va) if b == task.a else union_betti(va, prepared_view(task, views, b))
+    except DataError:
+        ca = views.clouds[task.a]
+        cloud = ca if b == task.a else np.concatenate([ca, views.clouds[b]])
+        return compute_betti(cloud, task.radii_m)
+
+
 def compute_task(task: PairTask) -> TaskResult:
     """Evaluate every pair of the task (run in a worker)."""
     t0 = time.perf_counter()
     views = object_views(task.source, task.object_name, task.content_key)
     load_s = time.perf_counter() - t0
-    ca = views.clouds[task.a]
     out = []
     for b in task.bs:
-        cloud = ca if b == task.a else np.concatenate([ca, views.clouds[b]])
         t1 = time.perf_counter()
-        betti = compute_betti(cloud, task.radii_m)
+        betti = pair_betti(task, views, b)
         dt = time.perf_counter() - t1
         out.append(
             Entry(task.object_name, task.a, b, betti.n_points, betti.beta0, betti.beta1, dt)

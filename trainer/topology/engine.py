@@ -431,11 +431,17 @@ def _compute(points_m: ArrayLike, radii_m: Sequence[float], *, per_radius: bool)
     """Shared body of :func:`compute_betti` (incremental over the radii) and
     :func:`compute_betti_per_radius` (each radius from scratch)."""
     pts, radii = _prepare(points_m, radii_m)
-    n = int(pts.shape[0])
+    return betti_of_edges(build_edges(pts, radii), per_radius=per_radius)
+
+
+def betti_of_edges(edges: EdgeSet, *, per_radius: bool = False) -> BettiNumbers:
+    """beta0 and beta1 at each radius of ``edges.radii_m`` from an edge set already built
+    (:func:`~trainer.topology.edges.build_edges`, or the union of two prepared views)."""
+    radii = edges.radii_m
+    n = edges.n_points
     if n == 0:
         zeros = tuple(0 for _ in radii)
         return BettiNumbers(radii_m=radii, beta0=zeros, beta1=zeros, n_points=0)
-    edges = build_edges(pts, radii)
     b0, b1, _ = _betti_kernel(n, edges.lo, edges.hi, edges.starts, len(radii), per_radius)
     return BettiNumbers(
         radii_m=radii,
