@@ -11,8 +11,11 @@ simulator's true pose (registration skipped) and filtered with the view store's 
 A seeded uniform sample of the table's entries is computed through the real hash stage
 (``trainer.hashtable.run`` on a ``LocalPoolExecutor``, SQLite commits) after a warm-up run
 of a few entries that starts the pool; the numba load/compile and the pool start-up are
-timed and reported separately, not in the rate. The whole table's time is extrapolated
-from the rate. For comparison, the pair-enumeration bound of the same sample:
+timed and reported separately, not in the rate. Each worker enumerates the own edges of
+every view once per object (``trainer.topology.views``; lazily in a real run): the pool's
+initializer does it before the sample, and its time, measured in this process, is added
+to the whole table's time, which is otherwise extrapolated from the rate. For
+comparison, the pair-enumeration bound of the same sample:
 ``trainer.topology.edges.build_edges`` (every pair within 4 mm with its length and level:
 what any exact method must at least enumerate) on every sampled union in this process,
 summed, scaled to the table and divided by the workers.
@@ -43,12 +46,13 @@ from bench.machine import describe_machine
 from bench.simviews import PLACEMENTS, SimViews, SimViewsConfig, load_views
 from trainer.hashtable import HashConfig, HashDB, LocalPoolExecutor, run
 from trainer.hashtable.synthetic import ArraySource, save_array_views
-from trainer.hashtable.tasks import warm_up
+from trainer.hashtable.tasks import clear_caches, prepare_object_views, warm_up
 from trainer.topology import DEFAULT_RADII_M
 from trainer.topology.edges import as_points, build_edges
 
 TARGET_S = 30 * 60
 TABLE_ENTRIES = 20_100  # 200 views + 19,900 pairs
+TABLE_VIEWS = 200
 
 
 @dataclass(frozen=True)
@@ -103,7 +107,15 @@ def bench_object(views: SimViews, n_sample: int, workers: int, seed: int,
                                views.voxel_size_m, views.registration_mode)
         db = Path(tmp) / "hash.sqlite"
         source = ArraySource((npz,))
-        with LocalPoolExecutor(workers) as pool:
+        content_key = source.open().views(name).content_key
+        # each worker enumerates every view's own edges once per object (lazily, in a
+        # real run): timed here in this process, and done by the pool's initializer
+        # before the sample, so that the sample sees a whole table's steady state
+        prep_args = (source, name, content_key, DEFAULT_RADII_M)
+        prep_s = prepare_object_views(*prep_args)
+        clear_caches()
+        with LocalPoolExecutor(workers, prepare_object_views, prep_args) as pool:
+            pool.start_workers()
             n_warm = min(2 * workers, n_total)
             # the pool (forkserver, workers, view loading) starts with these few entries
             warm = run(HashConfig(source, db, max_entries=n_warm, progress=False),
@@ -130,8 +142,11 @@ def bench_object(views: SimViews, n_sample: int, workers: int, seed: int,
           f"{max(npts)}); engine time per evaluation median {statistics.median(per_eval):.3f} "
           f"s, mean {statistics.fmean(per_eval):.3f} s, max {max(per_eval):.3f} s "
           f"(engine-only rate {s.n_workers / statistics.fmean(per_eval):.2f}/s)")
-    full_s = n_total / rate if rate > 0 else float("inf")
-    scaled_s = full_s * TABLE_ENTRIES / n_total
+    print(f"  view preparation (own edges of all {n_views} views, once per worker and "
+          f"object; in the whole table, not in the rate): {prep_s:.1f} s")
+    pairs_s = n_total / rate if rate > 0 else float("inf")
+    full_s = prep_s + pairs_s
+    scaled_s = prep_s * TABLE_VIEWS / n_views + pairs_s * TABLE_ENTRIES / n_total
     verdict = "met" if scaled_s <= TARGET_S else "NOT met"
     scaled = "" if n_total == TABLE_ENTRIES else f"; scaled to 20,100: {scaled_s / 60:.1f} min"
     print(f"  whole table ({n_total} entries, {s.n_workers} workers): {_dur(full_s)}"

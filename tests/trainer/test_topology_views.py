@@ -126,3 +126,12 @@ def test_shared_origin_is_the_minimum_corner() -> None:
     b = np.array([[-0.2, 0.5, 0.1]])
     assert shared_origin([a, b, np.empty((0, 3))]) == (-0.2, -0.1, 0.0)
     assert shared_origin([]) == (0.0, 0.0, 0.0)
+
+
+def test_a_prepared_view_restores_its_full_edge_set() -> None:
+    a, _ = PAIRS["box_views"]
+    view = prepare_view(a, RADII, shared_origin([a]))
+    got = view.edge_set()
+    _check_layout(got, as_points(a))
+    assert _edge_sets(got) == _edge_sets(build_edges(as_points(a), RADII))
+    assert view.nbytes > got.lo.nbytes

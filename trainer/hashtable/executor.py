@@ -7,6 +7,7 @@ from __future__ import annotations
 import concurrent.futures as cf
 import multiprocessing as mp
 import os
+import time
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any, Protocol, TypeVar
 
@@ -53,6 +54,11 @@ class SerialExecutor:
 _PRELOAD = "trainer.hashtable.preload"
 
 
+def _worker_pid() -> int:
+    time.sleep(0.05)  # long enough that the other workers are asked too
+    return os.getpid()
+
+
 class LocalPoolExecutor:
     """A pool of local worker processes.
 
@@ -61,13 +67,29 @@ class LocalPoolExecutor:
     once and share nothing with the parent (no open database handles).
     """
 
-    def __init__(self, n_workers: int) -> None:
+    def __init__(
+        self,
+        n_workers: int,
+        initializer: Callable[..., object] | None = None,
+        initargs: tuple[Any, ...] = (),
+    ) -> None:
+        """``initializer(*initargs)`` runs once in each worker as it starts."""
         if n_workers < 1:
             raise ConfigError(f"workers must be >= 1, got {n_workers}")
         self._n = n_workers
         ctx = mp.get_context("forkserver")
         ctx.set_forkserver_preload([_PRELOAD])
-        self._pool = cf.ProcessPoolExecutor(max_workers=n_workers, mp_context=ctx)
+        self._pool = cf.ProcessPoolExecutor(
+            max_workers=n_workers, mp_context=ctx, initializer=initializer, initargs=initargs
+        )
+
+    def start_workers(self) -> None:
+        """Start every worker now and wait until each has run its initializer (so that
+        what is timed after this excludes start-up)."""
+        seen: set[int] = set()
+        while len(seen) < self._n:
+            futures = [self._pool.submit(_worker_pid) for _ in range(self._n)]
+            seen.update(f.result() for f in futures)
 
     @property
     def description(self) -> str:

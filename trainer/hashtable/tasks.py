@@ -9,6 +9,7 @@ object's views), so a union only searches the pairs between its two views.
 
 from __future__ import annotations
 
+import threading
 import time
 from collections import OrderedDict
 from dataclasses import dataclass
@@ -33,28 +34,40 @@ _ViewKey = tuple[str, str, str, tuple[float, ...], int]
 
 
 class _PreparedViews:
-    """Prepared views, least recently used first, holding at most ``max_bytes``."""
+    """Prepared views, least recently used first, holding at most ``max_bytes`` (thread
+    safe: a Dask worker runs tasks in threads)."""
 
     def __init__(self, max_bytes: int) -> None:
         self.max_bytes = max_bytes
         self.views: OrderedDict[_ViewKey, ViewEdges] = OrderedDict()
         self.nbytes = 0
+        self._lock = threading.Lock()
 
     def get(self, key: _ViewKey) -> ViewEdges | None:
-        hit = self.views.get(key)
-        if hit is not None:
-            self.views.move_to_end(key)
-        return hit
+        with self._lock:
+            hit = self.views.get(key)
+            if hit is not None:
+                self.views.move_to_end(key)
+            return hit
+
+    def clear(self) -> None:
+        with self._lock:
+            self.views.clear()
+            self.nbytes = 0
 
     def put(self, key: _ViewKey, view: ViewEdges) -> None:
-        self.views[key] = view
-        self.nbytes += view.nbytes
-        while self.nbytes > self.max_bytes and len(self.views) > 2:  # keep a and b
-            _, old = self.views.popitem(last=False)
-            self.nbytes -= old.nbytes
+        with self._lock:
+            if key in self.views:
+                return
+            self.views[key] = view
+            self.nbytes += view.nbytes
+            while self.nbytes > self.max_bytes and len(self.views) > 2:  # keep a and b
+                _, old = self.views.popitem(last=False)
+                self.nbytes -= old.nbytes
 
 
-_prepared = _PreparedViews(1 << 30)  # per worker process
+# per worker process; a 1280x720 view holds 3-6 MB, so an object's 200 views fit
+_prepared = _PreparedViews(2 << 30)
 _origins: dict[tuple[str, str, str], tuple[float, float, float]] = {}
 
 
@@ -108,6 +121,27 @@ def prepared_view(task: PairTask, views: ObjectViewsLike, action: int) -> ViewEd
     view = prepare_view(views.clouds[action], task.radii_m, origin)
     _prepared.put(key, view)
     return view
+
+
+def clear_caches() -> None:
+    """Forget the views and prepared views this process holds."""
+    _views_cache.clear()
+    _prepared.clear()
+    _origins.clear()
+
+
+def prepare_object_views(
+    source: ViewSourceSpec, name: str, content_key: str, radii_m: tuple[float, ...]
+) -> float:
+    """Prepare every view of an object in this process's cache now (a pool initializer
+    for benchmarks, whose samples should see the steady state of a whole table); returns
+    the seconds it took."""
+    t0 = time.perf_counter()
+    views = object_views(source, name, content_key)
+    task = PairTask(source, name, content_key, 0, (), tuple(radii_m))
+    for action in sorted(views.clouds):
+        prepared_view(task, views, action)
+    return time.perf_counter() - t0
 
 
 def pair_betti(task: PairTask, views: ObjectViewsLike, b: int) -> BettiNumbers:

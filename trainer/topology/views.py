@@ -55,8 +55,9 @@ class ViewEdges:
 
     ``x, y, z``: the sorted coordinates (m); ``cell_start``/``cell_keys``/``cell_q``:
     the occupied cells (CSR over the sorted points, ascending Z-order key, integer cell
-    coordinates); ``edges``: the view's own :class:`EdgeSet` over the sorted points
-    (``edges.order[k]`` is the input index of sorted point k).
+    coordinates); ``lo``/``starts``/``order``: the view's own edges over the sorted points
+    as in :class:`EdgeSet` (``order[k]`` is the input index of sorted point k), without
+    the per-edge higher vertex, which the buckets imply (:meth:`edge_set` restores it).
     """
 
     radii_m: tuple[float, ...]
@@ -68,7 +69,9 @@ class ViewEdges:
     cell_start: NDArray[np.int64]
     cell_keys: NDArray[np.uint64]
     cell_q: NDArray[np.int64]
-    edges: EdgeSet
+    lo: NDArray[np.int32]
+    starts: NDArray[np.int64]
+    order: NDArray[np.intp]
 
     @property
     def n_points(self) -> int:
@@ -78,8 +81,16 @@ class ViewEdges:
     def nbytes(self) -> int:
         """Memory held (bytes), for caches."""
         arrays = (self.x, self.y, self.z, self.cell_start, self.cell_keys, self.cell_q,
-                  self.edges.lo, self.edges.hi, self.edges.starts, self.edges.order)
+                  self.lo, self.starts, self.order)
         return int(sum(a.nbytes for a in arrays))
+
+    def edge_set(self) -> EdgeSet:
+        """The view's own edges as a full :class:`EdgeSet`."""
+        n = self.n_points
+        buckets = np.tile(np.arange(n, dtype=np.int32), len(self.radii_m))
+        hi = np.repeat(buckets, np.diff(self.starts)).astype(np.int32)
+        return EdgeSet(n_points=n, radii_m=self.radii_m, lo=self.lo, hi=hi,
+                       starts=self.starts, order=self.order)
 
 
 def shared_origin(clouds: Sequence[ArrayLike]) -> tuple[float, float, float]:
@@ -143,16 +154,15 @@ def prepare_view(
     order, x, y, z, cell_start, cell_keys, cell_q = _sorted_cells(pts, q)
     n = pts.shape[0]
     pstart, plist = _partner_cells(_neighbour_cells(cell_keys, cell_q, _FORWARD))
-    lo, hi, starts, n_edges = _grid_edges(
+    lo, _, starts, n_edges = _grid_edges(
         x, y, z, cell_start, pstart, plist, squared_thresholds(radii), _MAX_EDGES
     )
     if n_edges > _MAX_EDGES:
         raise DataError(f"view of {n} points has more than {_MAX_EDGES} pairs within "
                         f"{radii[-1]} m: too dense for the engine (voxel-filter it first)")
-    edges = EdgeSet(n_points=n, radii_m=radii, lo=lo, hi=hi, starts=starts, order=order)
     return ViewEdges(radii_m=radii, origin_m=(float(origin[0]), float(origin[1]),
                      float(origin[2])), cell_m=cell, x=x, y=y, z=z, cell_start=cell_start,
-                     cell_keys=cell_keys, cell_q=cell_q, edges=edges)
+                     cell_keys=cell_keys, cell_q=cell_q, lo=lo, starts=starts, order=order)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -398,8 +408,8 @@ def union_edges(a: ViewEdges, b: ViewEdges) -> EdgeSet:
     around_a = _cells_around(a.cell_q, a.cell_keys, b.cell_keys, _BLOCK, False)
     around_b = _cells_around(b.cell_q, b.cell_keys, a.cell_keys, _BLOCK, True)
     lo, hi, starts, n_edges = _union_sweep(
-        a.x, a.y, a.z, a.cell_start, a.edges.lo, a.edges.starts, map_a, around_a,
-        b.x, b.y, b.z, b.cell_start, b.edges.lo, b.edges.starts, map_b, around_b,
+        a.x, a.y, a.z, a.cell_start, a.lo, a.starts, map_a, around_a,
+        b.x, b.y, b.z, b.cell_start, b.lo, b.starts, map_b, around_b,
         squared_thresholds(radii), _MAX_EDGES,
     )
     n = a.n_points + b.n_points
@@ -407,8 +417,8 @@ def union_edges(a: ViewEdges, b: ViewEdges) -> EdgeSet:
         raise DataError(f"union of {n} points has more than {_MAX_EDGES} pairs within "
                         f"{radii[-1]} m: too dense for the engine (voxel-filter it first)")
     order = np.empty(n, dtype=np.intp)
-    order[map_a] = a.edges.order
-    order[map_b] = b.edges.order + a.n_points
+    order[map_a] = a.order
+    order[map_b] = b.order + a.n_points
     return EdgeSet(n_points=n, radii_m=radii, lo=lo, hi=hi, starts=starts, order=order)
 
 
@@ -422,4 +432,4 @@ def union_betti(a: ViewEdges, b: ViewEdges) -> BettiNumbers:
 
 def view_betti(a: ViewEdges) -> BettiNumbers:
     """Betti numbers of one prepared view (its own edges)."""
-    return betti_of_edges(a.edges)
+    return betti_of_edges(a.edge_set())
