@@ -154,6 +154,10 @@ def betti_command(
               help="Drop an object's entries computed from other views and recompute them.")
 @click.option("--max-entries", type=click.IntRange(min=0), default=None,
               help="Stop after computing this many entries (resume later).")
+@click.option("--view-cache-mb", type=click.IntRange(min=0), default=2048, show_default=True,
+              help="Memory per worker for the views' own edges (an object's 200 views at "
+              "1280x720 take 0.6-1.2 GB); an object whose views do not fit is computed "
+              "from the concatenated clouds, more slowly. 0: never cache.")
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
 @view_store_options
 def hash_command(
@@ -168,6 +172,7 @@ def hash_command(
     commit_every: int,
     replace_stale: bool,
     max_entries: int | None,
+    view_cache_mb: int,
     no_progress: bool,
     **store_opts: Any,
 ) -> None:
@@ -197,6 +202,7 @@ def hash_command(
             replace_stale=replace_stale,
             max_entries=max_entries,
             progress=not no_progress,
+            view_cache_mb=view_cache_mb,
         )
         summary = run(cfg)
     except (TrainerError, RecordingError) as exc:

@@ -8,11 +8,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from trainer.errors import DataError
-from trainer.hashtable import HashConfig, HashDB, SerialExecutor, load_tables, run
+from trainer.errors import ConfigError, DataError
+from trainer.hashtable import HashConfig, HashDB, SerialExecutor, load_tables, run, tasks
 from trainer.hashtable.synthetic import SyntheticSource
 from trainer.topology import compute_betti
 from trainer.topology.reference import ripser_betti
+from trainer.topology.views import prepare_view
 
 SOURCE = SyntheticSource(
     objects=("torus", "box"), n_yaw=3, n_pitch=2, points_per_view=450, empty_actions=(4,)
@@ -104,3 +105,28 @@ def test_other_radii_or_views_are_refused(serial_table: Path, tmp_path: Path) ->
         run(HashConfig(other, serial_table, progress=False), executor=SerialExecutor())
     with pytest.raises(DataError, match="no object"):
         run(HashConfig(SOURCE, tmp_path / "x.sqlite", objects=("cup",), progress=False))
+
+
+def test_without_the_view_cache_the_table_is_the_same(serial_table: Path, tmp_path: Path) -> None:
+    # view_cache_mb=0: no object's views fit, every union from the concatenated clouds
+    tasks.clear_caches()
+    other = tmp_path / "nocache.sqlite"
+    run(HashConfig(SOURCE, other, workers=1, progress=False, view_cache_mb=0))
+    assert not tasks._prepared.views  # nothing was cached
+    _same_tables(serial_table, other)
+    with pytest.raises(ConfigError, match="view_cache_mb"):
+        HashConfig(SOURCE, other, view_cache_mb=-1)
+
+
+def test_the_prepared_view_cache_drops_the_least_recently_used() -> None:
+    rng = np.random.default_rng(0)
+    views = [prepare_view(rng.uniform(0, 0.01, (200, 3)), (0.002, 0.004), (0.0, 0.0, 0.0))
+             for _ in range(4)]
+    cache = tasks._PreparedViews(max_bytes=3 * views[0].nbytes)
+    keys = [("s", "o", "c", (0.002, 0.004), k) for k in range(4)]
+    for k in range(3):
+        cache.put(keys[k], views[k])
+    assert cache.get(keys[0]) is views[0]  # now the most recent
+    cache.put(keys[3], views[3])
+    assert cache.get(keys[1]) is None and cache.get(keys[0]) is views[0]
+    assert cache.nbytes == sum(v.nbytes for v in cache.views.values()) <= cache.max_bytes

@@ -19,6 +19,7 @@ from trainer.topology.synthetic import (
     torus_cloud,
 )
 from trainer.topology.views import (
+    ViewEdges,
     prepare_view,
     shared_origin,
     union_betti,
@@ -53,7 +54,9 @@ def _pairs() -> dict[str, tuple[NDArray[np.float64], NDArray[np.float64]]]:
 PAIRS = _pairs()
 
 
-def _prepared(a: NDArray[np.float64], b: NDArray[np.float64], radii: tuple[float, ...]):  # noqa: ANN202
+def _prepared(
+    a: NDArray[np.float64], b: NDArray[np.float64], radii: tuple[float, ...]
+) -> tuple[ViewEdges, ViewEdges]:
     origin = shared_origin([a, b])
     return prepare_view(a, radii, origin), prepare_view(b, radii, origin)
 

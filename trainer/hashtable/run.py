@@ -44,6 +44,9 @@ class HashConfig:
     max_entries: int | None = None  # compute at most this many this run (partial runs)
     sample_seed: int | None = None  # with max_entries: a seeded uniform sample of the missing
     progress: bool = True
+    # per worker: memory for the views' own edges (trainer.topology.views); an object
+    # whose views do not all fit is evaluated from the concatenated clouds instead
+    view_cache_mb: int = 2048
 
     def __post_init__(self) -> None:
         check_radii(self.radii_m)
@@ -55,6 +58,8 @@ class HashConfig:
             raise ConfigError(f"commit_every must be >= 1, got {self.commit_every}")
         if self.max_entries is not None and self.max_entries < 0:
             raise ConfigError(f"max_entries must be >= 0, got {self.max_entries}")
+        if self.view_cache_mb < 0:
+            raise ConfigError(f"view_cache_mb must be >= 0, got {self.view_cache_mb}")
 
 
 @dataclass(frozen=True)
@@ -152,6 +157,7 @@ def _tasks(cfg: HashConfig, plan: _Plan, budget: int | None) -> list[PairTask]:
                     a,
                     tuple(bs[k : k + cfg.pairs_per_task]),
                     cfg.radii_m,
+                    cfg.view_cache_mb << 20,
                 )
             )
     return out

@@ -69,6 +69,7 @@ class _PreparedViews:
 # per worker process; a 1280x720 view holds 3-6 MB, so an object's 200 views fit
 _prepared = _PreparedViews(2 << 30)
 _origins: dict[tuple[str, str, str], tuple[float, float, float]] = {}
+_too_big: set[tuple[str, str, str, int]] = set()  # objects whose views do not fit the cache
 
 
 @dataclass(frozen=True)
@@ -79,6 +80,7 @@ class PairTask:
     a: int
     bs: tuple[int, ...]
     radii_m: tuple[float, ...]
+    view_cache_bytes: int = 2 << 30  # this worker's memory for prepared views
 
 
 @dataclass(frozen=True)
@@ -107,18 +109,26 @@ def object_views(source: ViewSourceSpec, name: str, content_key: str) -> ObjectV
     return views
 
 
-def prepared_view(task: PairTask, views: ObjectViewsLike, action: int) -> ViewEdges:
+def prepared_view(task: PairTask, views: ObjectViewsLike, action: int) -> ViewEdges | None:
     """View ``action`` of the task's object with its own edges, from this process's cache
-    or prepared now (on the grid shared by all the object's views)."""
+    or prepared now (on the grid shared by all the object's views); None when the
+    object's views would not all fit in ``task.view_cache_bytes`` (judged by the first
+    one prepared: a cache that cycles would cost more than it saves)."""
     obj = (task.source.key, task.object_name, task.content_key)
     key = (*obj, tuple(task.radii_m), action)
+    _prepared.max_bytes = task.view_cache_bytes
     hit = _prepared.get(key)
     if hit is not None:
         return hit
+    if (*obj, task.view_cache_bytes) in _too_big:
+        return None
     origin = _origins.get(obj)
     if origin is None:
         origin = _origins[obj] = shared_origin(list(views.clouds.values()))
     view = prepare_view(views.clouds[action], task.radii_m, origin)
+    if 1.25 * view.nbytes * len(views.clouds) > task.view_cache_bytes:
+        _too_big.add((*obj, task.view_cache_bytes))
+        return None
     _prepared.put(key, view)
     return view
 
@@ -128,6 +138,7 @@ def clear_caches() -> None:
     _views_cache.clear()
     _prepared.clear()
     _origins.clear()
+    _too_big.clear()
 
 
 def prepare_object_views(
@@ -150,11 +161,14 @@ def pair_betti(task: PairTask, views: ObjectViewsLike, b: int) -> BettiNumbers:
     cloud (which is the fallback when a view does not fit the shared grid)."""
     try:
         va = prepared_view(task, views, task.a)
-        return view_betti(va) if b == task.a else union_betti(va, prepared_view(task, views, b))
+        vb = va if b == task.a or va is None else prepared_view(task, views, b)
     except DataError:
-        ca = views.clouds[task.a]
-        cloud = ca if b == task.a else np.concatenate([ca, views.clouds[b]])
-        return compute_betti(cloud, task.radii_m)
+        va = vb = None
+    if va is not None and vb is not None:
+        return view_betti(va) if b == task.a else union_betti(va, vb)
+    ca = views.clouds[task.a]
+    cloud = ca if b == task.a else np.concatenate([ca, views.clouds[b]])
+    return compute_betti(cloud, task.radii_m)
 
 
 def compute_task(task: PairTask) -> TaskResult:
