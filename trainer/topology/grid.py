@@ -260,6 +260,58 @@ def _partner_cells(neighbours: NDArray[np.int64]) -> tuple[NDArray[np.int64], ND
     return pstart, plist
 
 
+@numba.njit(cache=True, inline="always")
+def make_room(
+    buf: NDArray[np.int32], cap: int, fill: NDArray[np.int64], need: int
+) -> tuple[NDArray[np.int32], int, int]:
+    """Grow the per-level buffer (level lv is ``buf[lv * cap : (lv + 1) * cap]``, filled
+    up to ``fill[lv]``) so that each level has room for ``need`` more entries. Returns
+    (buf, cap, total filled); on growth the levels move to the wider layout."""
+    n_levels = fill.shape[0]
+    total = 0
+    for k in range(n_levels):
+        total += fill[k]
+    for lv in range(n_levels):
+        if fill[lv] + need > cap:
+            wider = max(2 * cap, fill[lv] + need)
+            grown = np.empty(n_levels * wider, np.int32)
+            for k in range(n_levels):
+                grown[k * wider : k * wider + fill[k]] = buf[k * cap : k * cap + fill[k]]
+            buf = grown
+            cap = wider
+    return buf, cap, total
+
+
+@numba.njit(cache=True, inline="always")
+def finish_buckets(  # noqa: PLR0917 (compiled helper, positional arguments)
+    buf: NDArray[np.int32], cap: int, fill: NDArray[np.int64], starts: NDArray[np.int64],
+    n: int, max_edges: int,
+) -> tuple[NDArray[np.int32], NDArray[np.int32], NDArray[np.int64], int]:
+    """The edge arrays from the per-level buffer: ``lo`` level by level, ``hi`` from the
+    buckets, ``starts`` made absolute. (lo, hi, starts, n_edges); lo and hi are empty when
+    n_edges > ``max_edges``."""
+    n_levels = fill.shape[0]
+    total = 0
+    for lv in range(n_levels):
+        total += fill[lv]
+    if total > max_edges:
+        return np.empty(0, np.int32), np.empty(0, np.int32), starts, total
+    lo = np.empty(total, np.int32)
+    hi = np.empty(total, np.int32)
+    off = 0
+    for lv in range(n_levels):
+        m = fill[lv]
+        lo[off : off + m] = buf[lv * cap : lv * cap + m]
+        for b in range(n):
+            s = starts[lv * n + b]
+            e = starts[lv * n + b + 1] if b + 1 < n else m
+            hi[off + s : off + e] = b
+            starts[lv * n + b] = off + s
+        off += m
+    starts[n_levels * n] = total
+    return lo, hi, starts, total
+
+
 @numba.njit(cache=True, nogil=True)
 def _grid_edges(  # noqa: PLR0917 (compiled kernel, positional arguments)
     x: NDArray[np.float64],
@@ -302,19 +354,9 @@ def _grid_edges(  # noqa: PLR0917 (compiled kernel, positional arguments)
         for q in range(pstart[cb], pstart[cb + 1]):
             need += cell_start[plist[q] + 1] - cell_start[plist[q]]
         for b in range(sb, sb + kb):
-            for lv in range(n_levels):  # room for all of b's candidates in each level
-                if fill[lv] + need > cap:
-                    total = 0
-                    for k in range(n_levels):
-                        total += fill[k]
-                    if total > max_edges:
-                        return np.empty(0, np.int32), np.empty(0, np.int32), starts, total
-                    wider = max(2 * cap, fill[lv] + need)
-                    grown = np.empty(n_levels * wider, np.int32)
-                    for k in range(n_levels):
-                        grown[k * wider : k * wider + fill[k]] = buf[k * cap : k * cap + fill[k]]
-                    buf = grown
-                    cap = wider
+            buf, cap, total = make_room(buf, cap, fill, need)  # for all of b's candidates
+            if total > max_edges:
+                return np.empty(0, np.int32), np.empty(0, np.int32), starts, total
             xb = x[b]
             yb = y[b]
             zb = z[b]
@@ -350,25 +392,7 @@ def _grid_edges(  # noqa: PLR0917 (compiled kernel, positional arguments)
                 s = starts[lv * n + b]
                 best = best_p[lv]
                 buf[u + s], buf[u + best] = buf[u + best], buf[u + s]
-    total = 0
-    for lv in range(n_levels):
-        total += fill[lv]
-    if total > max_edges:
-        return np.empty(0, np.int32), np.empty(0, np.int32), starts, total
-    lo = np.empty(total, np.int32)
-    hi = np.empty(total, np.int32)
-    off = 0
-    for lv in range(n_levels):
-        m = fill[lv]
-        lo[off : off + m] = buf[lv * cap : lv * cap + m]
-        for b in range(n):
-            s = starts[lv * n + b]
-            e = starts[lv * n + b + 1] if b + 1 < n else m
-            hi[off + s : off + e] = b
-            starts[lv * n + b] = off + s
-        off += m
-    starts[n_levels * n] = total
-    return lo, hi, starts, total
+    return finish_buckets(buf, cap, fill, starts, n, max_edges)
 
 
 def grid_edges(

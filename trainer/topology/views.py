@@ -34,6 +34,8 @@ from trainer.topology.grid import (
     _neighbour_cells,
     _partner_cells,
     _sorted_cells,
+    finish_buckets,
+    make_room,
     squared_thresholds,
 )
 from trainer.topology.result import BettiNumbers
@@ -310,19 +312,9 @@ def _union_sweep(  # noqa: PLR0917 (compiled kernel, positional arguments)
         need = cross
         for lv in range(n_levels):
             need += ost[lv * no + i + 1] - ost[lv * no + i]
-        for lv in range(n_levels):  # room for all of v's entries in each level
-            if fill[lv] + need > cap:
-                total = 0
-                for q in range(n_levels):
-                    total += fill[q]
-                if total > max_edges:
-                    return np.empty(0, np.int32), np.empty(0, np.int32), starts, total
-                wider = max(2 * cap, fill[lv] + need)
-                grown = np.empty(n_levels * wider, np.int32)
-                for q in range(n_levels):
-                    grown[q * wider : q * wider + fill[q]] = buf[q * cap : q * cap + fill[q]]
-                buf = grown
-                cap = wider
+        buf, cap, total = make_room(buf, cap, fill, need)  # for all of v's entries
+        if total > max_edges:
+            return np.empty(0, np.int32), np.empty(0, np.int32), starts, total
         vx = ox[i]
         vy = oy[i]
         vz = oz[i]
@@ -371,25 +363,7 @@ def _union_sweep(  # noqa: PLR0917 (compiled kernel, positional arguments)
             s = starts[lv * n + v]
             best = best_p[lv]
             buf[u + s], buf[u + best] = buf[u + best], buf[u + s]
-    total = 0
-    for lv in range(n_levels):
-        total += fill[lv]
-    if total > max_edges:
-        return np.empty(0, np.int32), np.empty(0, np.int32), starts, total
-    lo = np.empty(total, np.int32)
-    hi = np.empty(total, np.int32)
-    off = 0
-    for lv in range(n_levels):
-        m = fill[lv]
-        lo[off : off + m] = buf[lv * cap : lv * cap + m]
-        for v in range(n):
-            s = starts[lv * n + v]
-            e = starts[lv * n + v + 1] if v + 1 < n else m
-            hi[off + s : off + e] = v
-            starts[lv * n + v] = off + s
-        off += m
-    starts[n_levels * n] = total
-    return lo, hi, starts, total
+    return finish_buckets(buf, cap, fill, starts, n, max_edges)
 
 
 def union_edges(a: ViewEdges, b: ViewEdges) -> EdgeSet:
