@@ -153,6 +153,22 @@ def _sorted_cells(
     return order, x, y, z, cell_start, cell_keys, cq
 
 
+@numba.njit(cache=True, inline="always")
+def find_cell(cell_keys: NDArray[np.uint64], key: np.uint64) -> int:
+    """The index of ``key`` in the ascending ``cell_keys``, or -1 (binary search)."""
+    a = 0
+    b = cell_keys.shape[0]
+    while a < b:
+        mid = (a + b) // 2
+        if cell_keys[mid] < key:
+            a = mid + 1
+        else:
+            b = mid
+    if a < cell_keys.shape[0] and cell_keys[a] == key:
+        return a
+    return -1
+
+
 @numba.njit(cache=True, nogil=True)
 def _neighbour_cells(
     cell_keys: NDArray[np.uint64], cq: NDArray[np.int64], forward: NDArray[np.int64]
@@ -172,17 +188,7 @@ def _neighbour_cells(
             qz = cq[c, 2] + forward[t, 2]
             if min(qx, qy, qz) < 0 or qx > top[0] or qy > top[1] or qz > top[2]:
                 continue
-            key = _morton_key(qx, qy, qz)
-            a = 0
-            b = n_cells
-            while a < b:
-                mid = (a + b) // 2
-                if cell_keys[mid] < key:
-                    a = mid + 1
-                else:
-                    b = mid
-            if a < n_cells and cell_keys[a] == key:
-                out[c, t] = a
+            out[c, t] = find_cell(cell_keys, _morton_key(qx, qy, qz))
     return out
 
 

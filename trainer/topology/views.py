@@ -34,6 +34,7 @@ from trainer.topology.grid import (
     _neighbour_cells,
     _partner_cells,
     _sorted_cells,
+    find_cell,
     finish_buckets,
     make_room,
     squared_thresholds,
@@ -177,7 +178,6 @@ def _cells_around(
     when ``keep_equal``, i.e. the other view is A), else -1. Binary search in the other
     view's ascending keys."""
     n_from = cq_from.shape[0]
-    n_to = keys_to.shape[0]
     out = np.full((n_from, block.shape[0]), -1, np.int64)
     for c in range(n_from):
         for t in range(block.shape[0]):
@@ -189,16 +189,7 @@ def _cells_around(
             key = _morton_key(qx, qy, qz)
             if key > keys_from[c] or (key == keys_from[c] and not keep_equal):
                 continue  # its points follow c's in the union: they find c's, not v.v.
-            lo = 0
-            hi = n_to
-            while lo < hi:
-                mid = (lo + hi) // 2
-                if keys_to[mid] < key:
-                    lo = mid + 1
-                else:
-                    hi = mid
-            if lo < n_to and keys_to[lo] == key:
-                out[c, t] = lo
+            out[c, t] = find_cell(keys_to, key)
     return out
 
 
