@@ -267,6 +267,41 @@ def _partner_cells(neighbours: NDArray[np.int64]) -> tuple[NDArray[np.int64], ND
 
 
 @numba.njit(cache=True, inline="always")
+def append_candidates(  # noqa: PLR0917 (compiled helper, positional arguments)
+    buf: NDArray[np.int32], cap: int, fill: NDArray[np.int64], near: NDArray[np.int32],
+    near_d2: NDArray[np.float64], m: int, thresholds: NDArray[np.float64],
+    best_d2: NDArray[np.float64], best_p: NDArray[np.int64],
+) -> None:
+    """Append the first ``m`` candidates (lower vertex, squared length, all within the
+    largest radius) to their level's bucket, keeping each bucket's first shortest."""
+    n_levels = thresholds.shape[0]
+    for k in range(m):
+        d2 = near_d2[k]
+        lv = 0
+        for u in range(n_levels - 1):
+            lv += d2 > thresholds[u]
+        p = fill[lv]
+        buf[lv * cap + p] = near[k]
+        fill[lv] = p + 1
+        if d2 < best_d2[lv]:  # the first shortest of the bucket so far
+            best_d2[lv] = d2
+            best_p[lv] = p
+
+
+@numba.njit(cache=True, inline="always")
+def shortest_to_front(  # noqa: PLR0917 (compiled helper, positional arguments)
+    buf: NDArray[np.int32], cap: int, starts: NDArray[np.int64], n: int, b: int,
+    best_p: NDArray[np.int64],
+) -> None:
+    """Swap the shortest edge of each of b's buckets (at ``best_p``) to its front."""
+    for lv in range(best_p.shape[0]):
+        u = lv * cap
+        s = starts[lv * n + b]
+        best = best_p[lv]
+        buf[u + s], buf[u + best] = buf[u + best], buf[u + s]
+
+
+@numba.njit(cache=True, inline="always")
 def make_room(
     buf: NDArray[np.int32], cap: int, fill: NDArray[np.int64], need: int
 ) -> tuple[NDArray[np.int32], int, int]:
@@ -382,22 +417,9 @@ def _grid_edges(  # noqa: PLR0917 (compiled kernel, positional arguments)
                     near_a[m] = a
                     near_d2[m] = d2
                     m += d2 <= t_max
-                for k in range(m):
-                    d2 = near_d2[k]
-                    lv = 0
-                    for u in range(n_levels - 1):
-                        lv += d2 > thresholds[u]
-                    p = fill[lv]
-                    buf[lv * cap + p] = near_a[k]
-                    fill[lv] = p + 1
-                    if d2 < best_d2[lv]:  # the first shortest of the bucket so far
-                        best_d2[lv] = d2
-                        best_p[lv] = p
-            for lv in range(n_levels):  # the shortest edge of each bucket first
-                u = lv * cap
-                s = starts[lv * n + b]
-                best = best_p[lv]
-                buf[u + s], buf[u + best] = buf[u + best], buf[u + s]
+                append_candidates(buf, cap, fill, near_a, near_d2, m, thresholds, best_d2,
+                                  best_p)
+            shortest_to_front(buf, cap, starts, n, b, best_p)
     return finish_buckets(buf, cap, fill, starts, n, max_edges)
 
 

@@ -34,9 +34,11 @@ from trainer.topology.grid import (
     _neighbour_cells,
     _partner_cells,
     _sorted_cells,
+    append_candidates,
     find_cell,
     finish_buckets,
     make_room,
+    shortest_to_front,
     squared_thresholds,
 )
 from trainer.topology.result import BettiNumbers
@@ -338,22 +340,8 @@ def _union_sweep(  # noqa: PLR0917 (compiled kernel, positional arguments)
                 near_w[m] = pmap[kk]  # (below v in the union: see _cells_around)
                 near_d2[m] = d2
                 m += d2 <= t_max
-            for q in range(m):
-                d2 = near_d2[q]
-                lv = 0
-                for u in range(n_levels - 1):
-                    lv += d2 > thresholds[u]
-                p = fill[lv]
-                buf[lv * cap + p] = near_w[q]
-                fill[lv] = p + 1
-                if d2 < best_d2[lv]:
-                    best_d2[lv] = d2
-                    best_p[lv] = p
-        for lv in range(n_levels):
-            u = lv * cap
-            s = starts[lv * n + v]
-            best = best_p[lv]
-            buf[u + s], buf[u + best] = buf[u + best], buf[u + s]
+            append_candidates(buf, cap, fill, near_w, near_d2, m, thresholds, best_d2, best_p)
+        shortest_to_front(buf, cap, starts, n, v, best_p)
     return finish_buckets(buf, cap, fill, starts, n, max_edges)
 
 
