@@ -12,6 +12,8 @@ The within-bucket order is that of a sweep over cells and their 13 forward offse
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numba
 import numpy as np
 from numpy.typing import NDArray
@@ -50,25 +52,36 @@ def morton_keys(q: NDArray[np.int64]) -> NDArray[np.uint64]:
 
 
 @numba.njit(cache=True, nogil=True)
-def _cell_coordinates(points: NDArray[np.float64], cell: float) -> tuple[NDArray[np.int64], bool]:
-    """``floor((points - points.min(axis=0)) / cell)`` as int64, and whether it fits."""
+def cells_from_origin(
+    points: NDArray[np.float64], origin: NDArray[np.float64], cell: float
+) -> tuple[NDArray[np.int64], int]:
+    """``floor((points - origin) / cell)`` as int64; and -1 when a point lies below the
+    origin, 1 when a coordinate reaches ``MAX_CELLS_PER_AXIS``, else 0."""
     n = points.shape[0]
     q = np.empty((n, 3), np.int64)
-    if n == 0:
-        return q, True
-    lo = np.empty(3, np.float64)
-    for axis in range(3):
-        lo[axis] = points[0, axis]
-        for k in range(1, n):
-            lo[axis] = min(lo[axis], points[k, axis])
     limit = float(MAX_CELLS_PER_AXIS)
     for k in range(n):
         for axis in range(3):
-            v = np.floor((points[k, axis] - lo[axis]) / cell)
+            v = np.floor((points[k, axis] - origin[axis]) / cell)
+            if v < 0.0:
+                return q, -1
             if v >= limit:
-                return q, False
+                return q, 1
             q[k, axis] = np.int64(v)
-    return q, True
+    return q, 0
+
+
+@numba.njit(cache=True, nogil=True)
+def _cell_coordinates(points: NDArray[np.float64], cell: float) -> tuple[NDArray[np.int64], bool]:
+    """``floor((points - points.min(axis=0)) / cell)`` as int64, and whether it fits."""
+    lo = np.zeros(3, np.float64)
+    if points.shape[0] > 0:
+        for axis in range(3):
+            lo[axis] = points[0, axis]
+            for k in range(1, points.shape[0]):
+                lo[axis] = min(lo[axis], points[k, axis])
+    q, status = cells_from_origin(points, lo, cell)
+    return q, status == 0
 
 
 def cell_coordinates(points: NDArray[np.float64], r_max: float) -> NDArray[np.int64] | None:
@@ -423,6 +436,44 @@ def _grid_edges(  # noqa: PLR0917 (compiled kernel, positional arguments)
     return finish_buckets(buf, cap, fill, starts, n, max_edges)
 
 
+class GridEdges(NamedTuple):
+    """The points sorted along the Z-order curve of their cells, the occupied cells, and
+    the edges over the sorted points (bucketed as :class:`~trainer.topology.edges.EdgeSet`)."""
+
+    order: NDArray[np.intp]  # sorted point k is input point order[k]
+    x: NDArray[np.float64]
+    y: NDArray[np.float64]
+    z: NDArray[np.float64]
+    cell_start: NDArray[np.int64]  # CSR over the sorted points
+    cell_keys: NDArray[np.uint64]  # ascending Z-order keys
+    cell_q: NDArray[np.int64]  # integer cell coordinates
+    lo: NDArray[np.int32]
+    hi: NDArray[np.int32]
+    starts: NDArray[np.int64]
+
+
+def sorted_grid_edges(
+    points: NDArray[np.float64], q: NDArray[np.int64], radii_m: tuple[float, ...],
+    max_edges: int,
+) -> GridEdges:
+    """The sorted points, their cells and their edges within the largest radius, from the
+    cells ``q`` of the points. Raises :class:`~trainer.errors.DataError` beyond
+    ``max_edges`` edges."""
+    order, x, y, z, cell_start, cell_keys, cq = _sorted_cells(points, q)
+    n = points.shape[0]
+    neighbours = _neighbour_cells(cell_keys, cq, _FORWARD)
+    pstart, plist = _partner_cells(neighbours)
+    lo, hi, starts, n_edges = _grid_edges(
+        x, y, z, cell_start, pstart, plist, squared_thresholds(radii_m), max_edges
+    )
+    if n_edges > max_edges:
+        raise DataError(
+            f"cloud of {n} points has more than {max_edges} pairs within {radii_m[-1]} m: "
+            "too dense for the engine (voxel-filter it first)"
+        )
+    return GridEdges(order, x, y, z, cell_start, cell_keys, cq, lo, hi, starts)
+
+
 def grid_edges(
     points: NDArray[np.float64], q: NDArray[np.int64], radii_m: tuple[float, ...],
     max_edges: int,
@@ -430,23 +481,5 @@ def grid_edges(
     """(order, lo, hi, starts): the Z-order permutation of the points and their edges
     (indices into the permuted points), bucketed as :class:`~trainer.topology.edges.EdgeSet`.
     Raises :class:`~trainer.errors.DataError` beyond ``max_edges`` edges."""
-    order, x, y, z, cell_start, cell_keys, cq = _sorted_cells(points, q)
-    n = points.shape[0]
-    neighbours = _neighbour_cells(cell_keys, cq, _FORWARD)
-    pstart, plist = _partner_cells(neighbours)
-    lo, hi, starts, n_edges = _grid_edges(
-        x,
-        y,
-        z,
-        cell_start,
-        pstart,
-        plist,
-        squared_thresholds(radii_m),
-        max_edges,
-    )
-    if n_edges > max_edges:
-        raise DataError(
-            f"cloud of {n} points has more than {max_edges} pairs within {radii_m[-1]} m: "
-            "too dense for the engine (voxel-filter it first)"
-        )
-    return order, lo, hi, starts
+    g = sorted_grid_edges(points, q, radii_m, max_edges)
+    return g.order, g.lo, g.hi, g.starts

@@ -26,19 +26,16 @@ from trainer.errors import ConfigError, DataError
 from trainer.topology.edges import EdgeSet, as_points, check_radii
 from trainer.topology.engine import betti_of_edges
 from trainer.topology.grid import (
-    _FORWARD,
     CELL_SLACK,
     MAX_CELLS_PER_AXIS,
-    _grid_edges,
     _morton_key,
-    _neighbour_cells,
-    _partner_cells,
-    _sorted_cells,
     append_candidates,
+    cells_from_origin,
     find_cell,
     finish_buckets,
     make_room,
     shortest_to_front,
+    sorted_grid_edges,
     squared_thresholds,
 )
 from trainer.topology.result import BettiNumbers
@@ -107,26 +104,6 @@ def shared_origin(clouds: Sequence[ArrayLike]) -> tuple[float, float, float]:
     return (float(low[0]), float(low[1]), float(low[2]))
 
 
-@numba.njit(cache=True, nogil=True)
-def _cells_from(points: NDArray[np.float64], origin: NDArray[np.float64], cell: float) -> tuple[
-    NDArray[np.int64], int
-]:
-    """``floor((points - origin) / cell)``; and -1 when a point lies below the origin,
-    1 when the grid is too large, else 0."""
-    n = points.shape[0]
-    q = np.empty((n, 3), np.int64)
-    limit = float(MAX_CELLS_PER_AXIS)
-    for k in range(n):
-        for axis in range(3):
-            v = np.floor((points[k, axis] - origin[axis]) / cell)
-            if v < 0.0:
-                return q, -1
-            if v >= limit:
-                return q, 1
-            q[k, axis] = np.int64(v)
-    return q, 0
-
-
 def prepare_view(
     points_m: ArrayLike, radii_m: Sequence[float], origin_m: tuple[float, float, float]
 ) -> ViewEdges:
@@ -145,7 +122,7 @@ def prepare_view(
     if origin.shape != (3,) or not np.isfinite(origin).all():
         raise ConfigError(f"grid origin must be 3 finite numbers (m), got {origin_m!r}")
     cell = radii[-1] * (1.0 + CELL_SLACK)
-    q, status = _cells_from(pts, origin, cell)
+    q, status = cells_from_origin(pts, origin, cell)
     if status < 0:
         raise DataError(
             f"a point of the view lies below the grid origin {tuple(origin_m)} m "
@@ -156,18 +133,11 @@ def prepare_view(
             f"the view spans more than {MAX_CELLS_PER_AXIS} cells of {cell} m from the "
             f"origin {tuple(origin_m)}: too large for the shared grid"
         )
-    order, x, y, z, cell_start, cell_keys, cell_q = _sorted_cells(pts, q)
-    n = pts.shape[0]
-    pstart, plist = _partner_cells(_neighbour_cells(cell_keys, cell_q, _FORWARD))
-    lo, _, starts, n_edges = _grid_edges(
-        x, y, z, cell_start, pstart, plist, squared_thresholds(radii), _MAX_EDGES
-    )
-    if n_edges > _MAX_EDGES:
-        raise DataError(f"view of {n} points has more than {_MAX_EDGES} pairs within "
-                        f"{radii[-1]} m: too dense for the engine (voxel-filter it first)")
+    g = sorted_grid_edges(pts, q, radii, _MAX_EDGES)
     return ViewEdges(radii_m=radii, origin_m=(float(origin[0]), float(origin[1]),
-                     float(origin[2])), cell_m=cell, x=x, y=y, z=z, cell_start=cell_start,
-                     cell_keys=cell_keys, cell_q=cell_q, lo=lo, starts=starts, order=order)
+                     float(origin[2])), cell_m=cell, x=g.x, y=g.y, z=g.z,
+                     cell_start=g.cell_start, cell_keys=g.cell_keys, cell_q=g.cell_q,
+                     lo=g.lo, starts=g.starts, order=g.order)
 
 
 @numba.njit(cache=True, nogil=True)
