@@ -15,14 +15,15 @@ timed and reported separately, not in the rate. Each worker enumerates the own e
 every view once per object (``trainer.topology.views``; lazily in a real run): the pool's
 initializer does it before the sample, and its time, measured in this process, is added
 to the whole table's time, which is otherwise extrapolated from the rate. For
-comparison, the pair-enumeration bound of the same sample:
+comparison, the pair-enumeration bound of the same sample (of a seeded subset of
+``--bound-unions`` of its unions, 400 by default, when the sample is larger):
 ``trainer.topology.edges.build_edges`` (every pair within 4 mm with its length and level:
 what any exact method must at least enumerate) on every sampled union in this process,
 summed, scaled to the table and divided by the workers.
 
     .venv/bin/python bench/hash_bench.py [--quick] [--object NAME ...| --all-objects]
         [--entries N] [--workers N] [--camera-config FILE] [--placement true|kinematic]
-        [--no-cache] [--seed S]
+        [--no-cache] [--seed S] [--bound-unions N]
 
 ``--quick``: a 5 x 4 grid, 40 entries (seconds; renders its 20 views if not cached).
 """
@@ -96,7 +97,7 @@ def bound_time(views: SimViews, pairs: list[tuple[int, int]]) -> tuple[float, fl
 
 
 def bench_object(views: SimViews, n_sample: int, workers: int, seed: int,
-                 after_own_run: bool = False) -> ObjectResult:
+                 *, after_own_run: bool = False, bound_unions: int = 400) -> ObjectResult:
     name = views.config.object_name
     n_views = len(views.clouds)
     n_total = n_views * (n_views + 1) // 2
@@ -151,10 +152,16 @@ def bench_object(views: SimViews, n_sample: int, workers: int, seed: int,
     scaled = "" if n_total == TABLE_ENTRIES else f"; scaled to 20,100: {scaled_s / 60:.1f} min"
     print(f"  whole table ({n_total} entries, {s.n_workers} workers): {_dur(full_s)}"
           f"{scaled} -> target {TARGET_S // 60} min: {verdict}")
-    b_sum, b_edges = bound_time(views, [(e.a, e.b) for e in sample])
-    bound_s = b_sum * n_total / len(sample) / s.n_workers
-    print(f"  pair-enumeration bound (build_edges, one process, {len(sample)} unions, mean "
-          f"{b_edges:.0f} edges): {1000 * b_sum / len(sample):.1f} ms per union -> "
+    # the bound on a seeded subset of the sample (a whole table's would take minutes more)
+    pairs = [(e.a, e.b) for e in sample]
+    if len(pairs) > bound_unions:
+        keep = np.random.default_rng(seed).choice(len(pairs), bound_unions, replace=False)
+        pairs = [pairs[k] for k in sorted(keep)]
+    b_sum, b_edges = bound_time(views, pairs)
+    bound_s = b_sum * n_total / len(pairs) / s.n_workers
+    of = "" if len(pairs) == len(sample) else f" of the {len(sample)}"
+    print(f"  pair-enumeration bound (build_edges, one process, {len(pairs)}{of} unions, mean "
+          f"{b_edges:.0f} edges): {1000 * b_sum / len(pairs):.1f} ms per union -> "
           f"{_dur(bound_s)} for the table on {s.n_workers} workers; hash stage / "
           f"bound {full_s / bound_s:.1f}x")
     return ObjectResult(name, n_total, full_s, scaled_s, bound_s)
@@ -178,6 +185,9 @@ def main() -> None:
                          "transform alone [true]")
     ap.add_argument("--no-cache", action="store_true", help="render, do not read/write cache")
     ap.add_argument("--seed", type=int, default=0, help="render noise and entry sample [0]")
+    ap.add_argument("--bound-unions", type=int, default=400, metavar="N",
+                    help="unions of the sample (a seeded subset) timed for the "
+                         "pair-enumeration bound [400]")
     args = ap.parse_args()
 
     names = object_names() if args.all_objects else (args.object or ["bunny"])
@@ -188,6 +198,8 @@ def main() -> None:
         ap.error(f"--camera-config {args.camera_config} is not a file")
     if args.workers < 1:
         ap.error(f"--workers must be >= 1, got {args.workers}")
+    if args.bound_unions < 1:
+        ap.error(f"--bound-unions must be >= 1, got {args.bound_unions}")
     n_yaw, n_pitch = (5, 4) if args.quick else (20, 10)
     n_sample = args.entries or (40 if args.quick else 400)
 
@@ -204,7 +216,8 @@ def main() -> None:
                              placement=args.placement, seed=args.seed)
         views = load_views(cfg, cache=not args.no_cache)
         results.append(bench_object(views, n_sample, args.workers, args.seed,
-                                    after_own_run=bool(results)))
+                                    after_own_run=bool(results),
+                                    bound_unions=args.bound_unions))
     if len(results) > 1:
         print("summary (whole table scaled to 20,100 entries):")
         for r in results:
