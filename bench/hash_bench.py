@@ -18,7 +18,7 @@ to the whole table's time, which is otherwise extrapolated from the rate. For
 comparison, the pair-enumeration bound of the same sample (of a seeded subset of
 ``--bound-unions`` of its unions, 400 by default, when the sample is larger):
 ``trainer.topology.edges.build_edges`` (every pair within 4 mm with its length and level:
-what any exact method must at least enumerate) on every sampled union in this process,
+what any exact method must at least enumerate) on each of those unions in this process,
 summed, scaled to the table and divided by the workers.
 
     .venv/bin/python bench/hash_bench.py [--quick] [--object NAME ...| --all-objects]
