@@ -10,6 +10,7 @@ import pytest
 from trainer.topology.edges import as_points, build_edges
 from trainer.topology.engine import (
     _betti_kernel,
+    _betti_with_room,
     _group_by_lower_vertex,
     compute_betti,
     compute_betti_per_radius,
@@ -88,8 +89,8 @@ def test_kernel_modes_agree_on_a_fine_radius_ladder() -> None:
     radii = tuple(float(r) for r in np.linspace(0.001, 0.003, 7))
     edges = build_edges(as_points(cloud), radii)
     args = (edges.n_points, edges.lo, edges.hi, edges.starts, len(radii))
-    inc0, inc1, _ = _betti_kernel(*args, False)
-    fr0, fr1, _ = _betti_kernel(*args, True)
+    inc0, inc1, _ = _betti_with_room(*args, False)
+    fr0, fr1, _ = _betti_with_room(*args, True)
     assert np.array_equal(inc0, fr0) and np.array_equal(inc1, fr1)
     ref = ripser_betti(cloud, radii)
     assert tuple(int(v) for v in inc1) == ref.beta1
@@ -105,9 +106,22 @@ def test_the_witness_rule_skips_rows_and_changes_no_number(name: str, cloud: np.
     results = {}
     for fresh in (False, True):
         for witness in (False, True):
-            b0, b1, skipped = _betti_kernel(*args, fresh, witness)
+            b0, b1, skipped = _betti_with_room(*args, fresh, witness)
             results[fresh, witness] = (tuple(b0), tuple(b1))
             assert (skipped > 0) == witness, (name, fresh, witness, skipped)
     assert len(set(results.values())) == 1, (name, results)
     ref = ripser_betti(cloud, RADII)
     assert results[False, True] == (ref.beta0, ref.beta1), name
+
+
+@pytest.mark.parametrize(("name", "cloud"), UNIONS, ids=[name for name, _ in UNIONS])
+def test_the_row_buffer_too_small_is_reported_and_retried(name: str, cloud: np.ndarray) -> None:
+    # the kernel keeps its rows of three classes in a buffer of fixed size; when they do
+    # not fit it says so (-1) instead of a count, and the wrapper runs it with more room
+    edges = build_edges(as_points(cloud), RADII)
+    args = (edges.n_points, edges.lo, edges.hi, edges.starts, len(RADII), False, True)
+    roomy = _betti_with_room(*args)
+    assert roomy[2] > 0
+    assert _betti_kernel(*args, 1)[2] == -1, name  # these unions keep more than one row
+    tight = _betti_with_room(*args, row_capacity=1)  # 1, 4, 16, ... until they fit
+    assert (tuple(tight[0]), tuple(tight[1])) == (tuple(roomy[0]), tuple(roomy[1])), name

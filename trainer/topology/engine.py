@@ -126,21 +126,6 @@ def _apply_row(  # noqa: PLR0917 (compiled helper, positional arguments)
     return k, x, y, z
 
 
-@numba.njit(cache=True, inline="always")
-def _keep_row(
-    left: NDArray[np.int32], n_left: int, x: int, y: int, z: int
-) -> tuple[NDArray[np.int32], int]:
-    """Append the row of three classes (x, y, z) to ``left`` (grown when full)."""
-    if n_left == left.shape[0]:
-        grown = np.empty((2 * n_left, 3), np.int32)
-        grown[:n_left] = left
-        left = grown
-    left[n_left, 0] = x
-    left[n_left, 1] = y
-    left[n_left, 2] = z
-    return left, n_left + 1
-
-
 @numba.njit(cache=True, nogil=True)
 def _group_by_lower_vertex(
     n: int, lo: NDArray[np.int32], hi: NDArray[np.int32], starts: NDArray[np.int64], n_levels: int
@@ -177,11 +162,17 @@ def _betti_kernel(  # noqa: PLR0917 (compiled kernel, positional arguments)
     n_levels: int,
     fresh: bool,
     witness: bool = True,
+    row_capacity: int = 1024,
 ) -> tuple[NDArray[np.int64], NDArray[np.int64], int]:
-    """(beta0, beta1) per level, and how many triangles the witness rule skipped.
+    """(beta0, beta1) per level, and how many triangles the witness rule skipped; -1
+    instead of that count when more than ``row_capacity`` rows of three classes had to
+    be kept (the numbers are then not valid: run again with more room, as
+    :func:`_betti_with_room` does).
 
     ``fresh``: every level from scratch; ``witness``: apply the witness rule (off only
-    to cross-check it)."""
+    to cross-check it). The row buffer has a fixed size because an array variable
+    reassigned inside the loops (a buffer grown on demand) makes numba count its
+    references on every pass through them, which cost 6-9 % of the kernel's time."""
     n_edges = lo.shape[0]
     zero = n_edges
     nl = n_levels
@@ -202,7 +193,7 @@ def _betti_kernel(  # noqa: PLR0917 (compiled kernel, positional arguments)
     astamp = np.full(n, -1, np.int32)
     ameid = np.empty(n, np.int32)
     acur = 0
-    left = np.empty((1024, 3), np.int32)
+    left = np.empty((max(row_capacity, 1), 3), np.int32)
     n_left = 0
     beta0 = np.empty(nl, np.int64)
     beta1 = np.empty(nl, np.int64)
@@ -362,7 +353,24 @@ def _betti_kernel(  # noqa: PLR0917 (compiled kernel, positional arguments)
                                 continue
                             k, x, y, z = _apply_row(cls, known_zero, kv, f1, f2, zero)
                             if k == 3:
-                                left, n_left = _keep_row(left, n_left, x, y, z)
+                                if x > y:
+                                    x, y = y, x
+                                if y > z:
+                                    y, z = z, y
+                                if x > y:
+                                    x, y = y, x
+                                if (n_left > 0 and left[n_left - 1, 0] == x
+                                        and left[n_left - 1, 1] == y
+                                        and left[n_left - 1, 2] == z):
+                                    # the row last kept, in the same classes (a root now
+                                    # was one then): it adds nothing to the rank
+                                    continue
+                                if n_left == left.shape[0]:
+                                    return beta0, beta1, -1  # out of room: run again
+                                left[n_left, 0] = x
+                                left[n_left, 1] = y
+                                left[n_left, 2] = z
+                                n_left += 1
                                 continue
                             if k > 0:
                                 alive -= 1
@@ -397,6 +405,27 @@ def _betti_kernel(  # noqa: PLR0917 (compiled kernel, positional arguments)
         beta0[i] = ncomp
         beta1[i] = alive - gf2_rank_rows3(left, n_left)
     return beta0, beta1, n_skipped
+
+
+def _betti_with_room(  # noqa: PLR0917 (mirrors the kernel's arguments)
+    n: int,
+    lo: NDArray[np.int32],
+    hi: NDArray[np.int32],
+    starts: NDArray[np.int64],
+    n_levels: int,
+    fresh: bool,
+    witness: bool = True,
+    row_capacity: int | None = None,
+) -> tuple[NDArray[np.int64], NDArray[np.int64], int]:
+    """:func:`_betti_kernel` with room enough for its rows of three classes: it starts
+    with ``row_capacity`` rows (default: one per 4 edges, at least 1024; pages never
+    written cost no memory) and runs again with 4x more whenever they do not fit."""
+    cap = max(1024, lo.shape[0] // 4) if row_capacity is None else row_capacity
+    while True:
+        b0, b1, skipped = _betti_kernel(n, lo, hi, starts, n_levels, fresh, witness, cap)
+        if skipped >= 0:
+            return b0, b1, skipped
+        cap *= 4
 
 
 def _prepare(points_m: ArrayLike, radii_m: Sequence[float]) -> tuple[
@@ -442,7 +471,7 @@ def betti_of_edges(edges: EdgeSet, *, per_radius: bool = False) -> BettiNumbers:
     if n == 0:
         zeros = tuple(0 for _ in radii)
         return BettiNumbers(radii_m=radii, beta0=zeros, beta1=zeros, n_points=0)
-    b0, b1, _ = _betti_kernel(n, edges.lo, edges.hi, edges.starts, len(radii), per_radius)
+    b0, b1, _ = _betti_with_room(n, edges.lo, edges.hi, edges.starts, len(radii), per_radius)
     return BettiNumbers(
         radii_m=radii,
         beta0=tuple(int(v) for v in b0),

@@ -38,6 +38,9 @@ def _sym_diff(a: NDArray[np.int64], b: NDArray[np.int64]) -> NDArray[np.int64]:
     return out[:k]
 
 
+_ROW_KEY = types.UniTuple(types.int64, 3)  # a row as its sorted column ids
+
+
 @numba.njit(cache=True, nogil=True)
 def gf2_rank_rows3(rows: NDArray[np.int32], n_rows: int) -> int:
     """Rank over GF(2) of ``rows[:n_rows]``, each the set of its 3 distinct column ids.
@@ -46,8 +49,26 @@ def gf2_rank_rows3(rows: NDArray[np.int32], n_rows: int) -> int:
     """
     pivot_of = Dict.empty(key_type=types.int64, value_type=types.int64)
     reduced = List()
+    # the engine's leftovers repeat a few rows thousands of times (rows of the same three
+    # surviving classes): a row seen before adds nothing to the rank
+    seen = Dict.empty(key_type=_ROW_KEY, value_type=types.int64)
     for r in range(n_rows):
-        cur = np.sort(rows[r, :3].astype(np.int64))
+        x = np.int64(rows[r, 0])
+        y = np.int64(rows[r, 1])
+        z = np.int64(rows[r, 2])
+        if x > y:
+            x, y = y, x
+        if y > z:
+            y, z = z, y
+        if x > y:
+            x, y = y, x
+        if (x, y, z) in seen:
+            continue
+        seen[(x, y, z)] = r
+        cur = np.empty(3, np.int64)
+        cur[0] = x
+        cur[1] = y
+        cur[2] = z
         while cur.shape[0] > 0:
             low = cur[-1]
             if low not in pivot_of:

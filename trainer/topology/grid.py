@@ -407,10 +407,13 @@ def _grid_edges(  # noqa: PLR0917 (compiled kernel, positional arguments)
         need = 0  # at most this many candidates per point of the cell
         for q in range(pstart[cb], pstart[cb + 1]):
             need += cell_start[plist[q] + 1] - cell_start[plist[q]]
+        # room for all the cell's candidates at once: growing the buffer per point (an
+        # array variable reassigned in the point loop) made numba count its references
+        # on every point
+        buf, cap, total = make_room(buf, cap, fill, need * kb)
+        if total > max_edges:
+            return np.empty(0, np.int32), np.empty(0, np.int32), starts, total
         for b in range(sb, sb + kb):
-            buf, cap, total = make_room(buf, cap, fill, need)  # for all of b's candidates
-            if total > max_edges:
-                return np.empty(0, np.int32), np.empty(0, np.int32), starts, total
             xb = x[b]
             yb = y[b]
             zb = z[b]

@@ -210,74 +210,31 @@ def _cross_need(cell_start_to: NDArray[np.int64], around: NDArray[np.int64]) -> 
 
 
 @numba.njit(cache=True, nogil=True)
-def _union_sweep(  # noqa: PLR0917 (compiled kernel, positional arguments)
-    xa: NDArray[np.float64], ya: NDArray[np.float64], za: NDArray[np.float64],
-    sa: NDArray[np.int64], loa: NDArray[np.int32], sta: NDArray[np.int64],
-    map_a: NDArray[np.int64], around_a: NDArray[np.int64],
-    xb: NDArray[np.float64], yb: NDArray[np.float64], zb: NDArray[np.float64],
-    sb: NDArray[np.int64], lob: NDArray[np.int32], stb: NDArray[np.int64],
-    map_b: NDArray[np.int64], around_b: NDArray[np.int64],
-    thresholds: NDArray[np.float64], max_edges: int,
-) -> tuple[NDArray[np.int32], NDArray[np.int32], NDArray[np.int64], int]:
-    """The union's buckets, vertex by vertex in the union's order: a vertex's own lower
-    neighbours (its view's bucket, relabelled) and then its lower neighbours in the other
-    view (searched in the 3 x 3 x 3 block of its cell), the shortest of each bucket first.
-    ``around_a``: for each cell of A, B's cells in its block (``around_b`` the converse).
-    Returns (lo, hi, starts, n_edges) as :func:`~trainer.topology.grid._grid_edges`."""
-    na = xa.shape[0]
-    nb = xb.shape[0]
-    n = na + nb
+def _emit_cell(  # noqa: PLR0917 (compiled helper, positional arguments)
+    i0: int, i1: int, cell: int,
+    ox: NDArray[np.float64], oy: NDArray[np.float64], oz: NDArray[np.float64],
+    olo: NDArray[np.int32], ost: NDArray[np.int64], omap: NDArray[np.int64],
+    px: NDArray[np.float64], py: NDArray[np.float64], pz: NDArray[np.float64],
+    ps: NDArray[np.int64], pmap: NDArray[np.int64], around: NDArray[np.int64],
+    thresholds: NDArray[np.float64], buf: NDArray[np.int32], cap: int,
+    fill: NDArray[np.int64], starts: NDArray[np.int64], n: int,
+    near_w: NDArray[np.int32], near_d2: NDArray[np.float64],
+    best_d2: NDArray[np.float64], best_p: NDArray[np.int64],
+) -> None:
+    """The buckets of the points ``i0 .. i1`` of one view's cell ``cell`` (in the union's
+    order, which keeps the view's own): each point's own lower neighbours (its view's
+    bucket, relabelled by ``omap``) and then its lower neighbours in the other view
+    (``p*``), searched in the cells ``around[cell]``, the shortest of each bucket first.
+    ``buf`` must have room for all of them (:func:`~trainer.topology.grid.make_room`).
+
+    One call per cell, with the arrays of the view the cell belongs to: choosing the view
+    per point instead (array variables reassigned in the loop) made numba count their
+    references on every point, about a third of the union's build time."""
     n_levels = thresholds.shape[0]
     t_max = thresholds[n_levels - 1]
-    who = np.empty(n, np.int64)  # union index -> A's index, or na + B's index
-    for i in range(na):
-        who[map_a[i]] = i
-    for j in range(nb):
-        who[map_b[j]] = na + j
-    need_a = _cross_need(sb, around_a)
-    need_b = _cross_need(sa, around_b)
-    widest = 1
-    for c in range(need_a.shape[0]):
-        widest = max(widest, need_a[c])
-    for c in range(need_b.shape[0]):
-        widest = max(widest, need_b[c])
-    cap = 1024
-    for lv in range(n_levels):
-        own = (sta[(lv + 1) * na] - sta[lv * na]) + (stb[(lv + 1) * nb] - stb[lv * nb])
-        cap = max(cap, own + own // 2)
-    buf = np.empty(n_levels * cap, np.int32)
-    fill = np.zeros(n_levels, np.int64)
-    starts = np.zeros(n_levels * n + 1, np.int64)
-    near_w = np.empty(widest, np.int32)
-    near_d2 = np.empty(widest, np.float64)
-    best_d2 = np.empty(n_levels, np.float64)
-    best_p = np.empty(n_levels, np.int64)
-    ca = 0
-    cb = 0
-    for v in range(n):
-        k = who[v]
-        if k < na:
-            i = k
-            while sa[ca + 1] <= i:
-                ca += 1
-            cell = ca
-            ox, oy, oz, olo, ost, omap, no = xa, ya, za, loa, sta, map_a, na
-            px, py, pz, ps, pmap, around = xb, yb, zb, sb, map_b, around_a
-            cross = need_a[cell]
-        else:
-            i = k - na
-            while sb[cb + 1] <= i:
-                cb += 1
-            cell = cb
-            ox, oy, oz, olo, ost, omap, no = xb, yb, zb, lob, stb, map_b, nb
-            px, py, pz, ps, pmap, around = xa, ya, za, sa, map_a, around_b
-            cross = need_b[cell]
-        need = cross
-        for lv in range(n_levels):
-            need += ost[lv * no + i + 1] - ost[lv * no + i]
-        buf, cap, total = make_room(buf, cap, fill, need)  # for all of v's entries
-        if total > max_edges:
-            return np.empty(0, np.int32), np.empty(0, np.int32), starts, total
+    no = ox.shape[0]
+    for i in range(i0, i1):
+        v = omap[i]
         vx = ox[i]
         vy = oy[i]
         vz = oz[i]
@@ -312,6 +269,82 @@ def _union_sweep(  # noqa: PLR0917 (compiled kernel, positional arguments)
                 m += d2 <= t_max
             append_candidates(buf, cap, fill, near_w, near_d2, m, thresholds, best_d2, best_p)
         shortest_to_front(buf, cap, starts, n, v, best_p)
+
+
+@numba.njit(cache=True, inline="always")
+def _cell_need(  # noqa: PLR0917 (compiled helper, positional arguments)
+    i0: int, i1: int, ost: NDArray[np.int64], no: int, n_levels: int, cross: int
+) -> int:
+    """Entries the points ``i0 .. i1`` of a cell can add: their own buckets at every level
+    and, each, the other view's points in the cell's block."""
+    need = (i1 - i0) * cross
+    for lv in range(n_levels):
+        need += ost[lv * no + i1] - ost[lv * no + i0]
+    return need
+
+
+@numba.njit(cache=True, nogil=True)
+def _union_sweep(  # noqa: PLR0917 (compiled kernel, positional arguments)
+    xa: NDArray[np.float64], ya: NDArray[np.float64], za: NDArray[np.float64],
+    sa: NDArray[np.int64], ka: NDArray[np.uint64], loa: NDArray[np.int32],
+    sta: NDArray[np.int64], map_a: NDArray[np.int64], around_a: NDArray[np.int64],
+    xb: NDArray[np.float64], yb: NDArray[np.float64], zb: NDArray[np.float64],
+    sb: NDArray[np.int64], kb: NDArray[np.uint64], lob: NDArray[np.int32],
+    stb: NDArray[np.int64], map_b: NDArray[np.int64], around_b: NDArray[np.int64],
+    thresholds: NDArray[np.float64], max_edges: int,
+) -> tuple[NDArray[np.int32], NDArray[np.int32], NDArray[np.int64], int]:
+    """The union's buckets, cell by cell in the union's order (ascending key, A's points
+    of a cell before B's, as :func:`_merge_points`): per point its own lower neighbours
+    and then its lower neighbours in the other view (:func:`_emit_cell`). ``around_a``:
+    for each cell of A, B's cells in its block (``around_b`` the converse). Returns
+    (lo, hi, starts, n_edges) as :func:`~trainer.topology.grid._grid_edges`."""
+    na = xa.shape[0]
+    nb = xb.shape[0]
+    n = na + nb
+    n_levels = thresholds.shape[0]
+    need_a = _cross_need(sb, around_a)
+    need_b = _cross_need(sa, around_b)
+    widest = 1
+    for c in range(need_a.shape[0]):
+        widest = max(widest, need_a[c])
+    for c in range(need_b.shape[0]):
+        widest = max(widest, need_b[c])
+    cap = 1024
+    for lv in range(n_levels):
+        own = (sta[(lv + 1) * na] - sta[lv * na]) + (stb[(lv + 1) * nb] - stb[lv * nb])
+        cap = max(cap, own + own // 2)
+    buf = np.empty(n_levels * cap, np.int32)
+    fill = np.zeros(n_levels, np.int64)
+    starts = np.zeros(n_levels * n + 1, np.int64)
+    near_w = np.empty(widest, np.int32)
+    near_d2 = np.empty(widest, np.float64)
+    best_d2 = np.empty(n_levels, np.float64)
+    best_p = np.empty(n_levels, np.int64)
+    n_ca = ka.shape[0]
+    n_cb = kb.shape[0]
+    ca = 0
+    cb = 0
+    while ca < n_ca or cb < n_cb:
+        take_a = cb >= n_cb or (ca < n_ca and ka[ca] <= kb[cb])
+        take_b = ca >= n_ca or (cb < n_cb and kb[cb] <= ka[ca])
+        if take_a:
+            need = _cell_need(sa[ca], sa[ca + 1], sta, na, n_levels, need_a[ca])
+            buf, cap, total = make_room(buf, cap, fill, need)  # (once per cell)
+            if total > max_edges:
+                return np.empty(0, np.int32), np.empty(0, np.int32), starts, total
+            _emit_cell(sa[ca], sa[ca + 1], ca, xa, ya, za, loa, sta, map_a,
+                       xb, yb, zb, sb, map_b, around_a, thresholds, buf, cap, fill, starts,
+                       n, near_w, near_d2, best_d2, best_p)
+            ca += 1
+        if take_b:
+            need = _cell_need(sb[cb], sb[cb + 1], stb, nb, n_levels, need_b[cb])
+            buf, cap, total = make_room(buf, cap, fill, need)
+            if total > max_edges:
+                return np.empty(0, np.int32), np.empty(0, np.int32), starts, total
+            _emit_cell(sb[cb], sb[cb + 1], cb, xb, yb, zb, lob, stb, map_b,
+                       xa, ya, za, sa, map_a, around_b, thresholds, buf, cap, fill, starts,
+                       n, near_w, near_d2, best_d2, best_p)
+            cb += 1
     return finish_buckets(buf, cap, fill, starts, n, max_edges)
 
 
@@ -331,8 +364,8 @@ def union_edges(a: ViewEdges, b: ViewEdges) -> EdgeSet:
     around_a = _cells_around(a.cell_q, a.cell_keys, b.cell_keys, _BLOCK, False)
     around_b = _cells_around(b.cell_q, b.cell_keys, a.cell_keys, _BLOCK, True)
     lo, hi, starts, n_edges = _union_sweep(
-        a.x, a.y, a.z, a.cell_start, a.lo, a.starts, map_a, around_a,
-        b.x, b.y, b.z, b.cell_start, b.lo, b.starts, map_b, around_b,
+        a.x, a.y, a.z, a.cell_start, a.cell_keys, a.lo, a.starts, map_a, around_a,
+        b.x, b.y, b.z, b.cell_start, b.cell_keys, b.lo, b.starts, map_b, around_b,
         squared_thresholds(radii), _MAX_EDGES,
     )
     n = a.n_points + b.n_points
