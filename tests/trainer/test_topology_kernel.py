@@ -125,3 +125,6 @@ def test_the_row_buffer_too_small_is_reported_and_retried(name: str, cloud: np.n
     assert _betti_kernel(*args, 1)[2] == -1, name  # these unions keep more than one row
     tight = _betti_with_room(*args, row_capacity=1)  # 1, 4, 16, ... until they fit
     assert (tuple(tight[0]), tuple(tight[1])) == (tuple(roomy[0]), tuple(roomy[1])), name
+    for cap in (0, -3):  # no room asked for: it still starts from one row, and ends
+        b0, b1, _ = _betti_with_room(*args, row_capacity=cap)
+        assert (tuple(b0), tuple(b1)) == (tuple(roomy[0]), tuple(roomy[1])), (name, cap)

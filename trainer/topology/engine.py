@@ -172,7 +172,7 @@ def _betti_kernel(  # noqa: PLR0917 (compiled kernel, positional arguments)
     ``fresh``: every level from scratch; ``witness``: apply the witness rule (off only
     to cross-check it). The row buffer has a fixed size because an array variable
     reassigned inside the loops (a buffer grown on demand) makes numba count its
-    references on every pass through them, which cost 6-9 % of the kernel's time."""
+    references on every pass through them, which cost 4-10 % of the kernel's time."""
     n_edges = lo.shape[0]
     zero = n_edges
     nl = n_levels
@@ -420,7 +420,7 @@ def _betti_with_room(  # noqa: PLR0917 (mirrors the kernel's arguments)
     """:func:`_betti_kernel` with room enough for its rows of three classes: it starts
     with ``row_capacity`` rows (default: one per 4 edges, at least 1024; pages never
     written cost no memory) and runs again with 4x more whenever they do not fit."""
-    cap = max(1024, lo.shape[0] // 4) if row_capacity is None else row_capacity
+    cap = max(1024, lo.shape[0] // 4) if row_capacity is None else max(1, row_capacity)
     while True:
         b0, b1, skipped = _betti_kernel(n, lo, hi, starts, n_levels, fresh, witness, cap)
         if skipped >= 0:
