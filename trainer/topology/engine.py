@@ -75,7 +75,7 @@ from trainer.topology.edges import (
     build_edges,
     check_radii,
 )
-from trainer.topology.gf2 import gf2_rank_rows3
+from trainer.topology.gf2 import gf2_rank_rows3, sorted3
 from trainer.topology.result import BettiNumbers
 from trainer.topology.union_find import components_per_level, find, find_or_zero
 
@@ -353,12 +353,7 @@ def _betti_kernel(  # noqa: PLR0917 (compiled kernel, positional arguments)
                                 continue
                             k, x, y, z = _apply_row(cls, known_zero, kv, f1, f2, zero)
                             if k == 3:
-                                if x > y:
-                                    x, y = y, x
-                                if y > z:
-                                    y, z = z, y
-                                if x > y:
-                                    x, y = y, x
+                                x, y, z = sorted3(x, y, z)
                                 if (n_left > 0 and left[n_left - 1, 0] == x
                                         and left[n_left - 1, 1] == y
                                         and left[n_left - 1, 2] == z):

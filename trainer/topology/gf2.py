@@ -38,6 +38,18 @@ def _sym_diff(a: NDArray[np.int64], b: NDArray[np.int64]) -> NDArray[np.int64]:
     return out[:k]
 
 
+@numba.njit(cache=True, inline="always")
+def sorted3(x: int, y: int, z: int) -> tuple[int, int, int]:
+    """The three numbers in ascending order (a row of three classes as a key)."""
+    if x > y:
+        x, y = y, x
+    if y > z:
+        y, z = z, y
+    if x > y:
+        x, y = y, x
+    return x, y, z
+
+
 _ROW_KEY = types.UniTuple(types.int64, 3)  # a row as its sorted column ids
 
 
@@ -53,15 +65,7 @@ def gf2_rank_rows3(rows: NDArray[np.int32], n_rows: int) -> int:
     # surviving classes): a row seen before adds nothing to the rank
     seen = Dict.empty(key_type=_ROW_KEY, value_type=types.int64)
     for r in range(n_rows):
-        x = np.int64(rows[r, 0])
-        y = np.int64(rows[r, 1])
-        z = np.int64(rows[r, 2])
-        if x > y:
-            x, y = y, x
-        if y > z:
-            y, z = z, y
-        if x > y:
-            x, y = y, x
+        x, y, z = sorted3(int(rows[r, 0]), int(rows[r, 1]), int(rows[r, 2]))
         if (x, y, z) in seen:
             continue
         seen[(x, y, z)] = r
