@@ -229,7 +229,7 @@ def _emit_cell(  # noqa: PLR0917 (compiled helper, positional arguments)
 
     One call per cell, with the arrays of the view the cell belongs to: choosing the view
     per point instead (array variables reassigned in the loop) made numba count their
-    references on every point, about a third of the union's build time."""
+    references on every point: 25-30 % of the union's build time."""
     n_levels = thresholds.shape[0]
     t_max = thresholds[n_levels - 1]
     no = ox.shape[0]
