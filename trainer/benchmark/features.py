@@ -1,0 +1,123 @@
+"""Observation features of a view (or of a union of views) for the benchmark's policy.
+
+Everything here is computed from what the policy has seen: the captured cloud(s) in
+the object frame, the poses they were taken from, and their Betti numbers. Nothing
+looks at a candidate view's own cloud.
+
+Per cloud (state) features, :class:`CloudFeatures`: point count, the extents along the
+cloud's principal axes, the convex hull's volume, and the Betti numbers per radius.
+Per (state, candidate) features, :func:`directional_features`: with the cloud's normals
+(estimated per view and oriented towards the camera that saw it) and the candidate's
+viewing direction ``d`` (unit, object centre -> camera), the share of points whose
+surface faces the candidate (``n . d > 0.3``), the mean of ``max(n . d, 0)``, and the
+share of points on the candidate's side of the object centre (``p . d > 0``): a cheap
+estimate of how much of what is already seen the candidate sees again (overlap joins
+components, a view of nothing seen adds new ones).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from trainer.actions import ActionGrid
+
+NORMAL_RADIUS_M = 0.006
+NORMAL_NEIGHBOURS = 20
+FACING_COS = 0.3
+HULL_SAMPLE = 2000
+
+
+def camera_direction(grid: ActionGrid, yaw_ticks: float,
+                     pitch_ticks: float) -> NDArray[np.float64]:
+    """Unit vector from the object centre towards the camera at this pose (object frame)."""
+    return np.asarray(-grid.view_direction(yaw_ticks, pitch_ticks))
+
+
+def action_directions(grid: ActionGrid) -> NDArray[np.float64]:
+    """(A, 3) camera directions of the bucket centres."""
+    return np.stack([camera_direction(grid, *grid.centre_ticks(a))
+                     for a in range(grid.n_actions)])
+
+
+def view_normals(cloud: NDArray[np.floating],
+                 camera_dir: NDArray[np.float64]) -> NDArray[np.float32]:
+    """(N, 3) unit normals of one view, oriented towards its camera (far away along
+    ``camera_dir``)."""
+    pts = np.asarray(cloud, dtype=np.float64)
+    if pts.shape[0] < 3:
+        return np.tile(np.asarray(camera_dir, dtype=np.float32), (pts.shape[0], 1))
+    import open3d as o3d
+
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
+    pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(
+        radius=NORMAL_RADIUS_M, max_nn=NORMAL_NEIGHBOURS))
+    n = np.asarray(pc.normals, dtype=np.float64)
+    flip = (n @ camera_dir) < 0.0
+    n[flip] *= -1.0
+    return n.astype(np.float32)
+
+
+@dataclass(frozen=True)
+class CloudFeatures:
+    """Summary of one state's cloud."""
+
+    n_points: int
+    extents_m: tuple[float, float, float]  # std along principal axes, largest first
+    hull_volume_m3: float
+    beta0: tuple[int, ...]
+    beta1: tuple[int, ...]
+
+    def vector(self) -> NDArray[np.float64]:
+        return np.array([
+            math.log1p(self.n_points), *(1000.0 * e for e in self.extents_m),
+            math.log1p(1e6 * self.hull_volume_m3),
+            *(math.log1p(max(b, 0)) for b in self.beta0),
+            *(math.log1p(max(b, 0)) for b in self.beta1),
+        ])
+
+    @staticmethod
+    def names(n_radii: int) -> tuple[str, ...]:
+        return ("log_points", "extent0_mm", "extent1_mm", "extent2_mm", "log_hull_cm3",
+                *(f"log_beta0_r{i}" for i in range(n_radii)),
+                *(f"log_beta1_r{i}" for i in range(n_radii)))
+
+
+def cloud_features(cloud: NDArray[np.floating], beta0: Sequence[int], beta1: Sequence[int],
+                   seed: int = 0) -> CloudFeatures:
+    pts = np.asarray(cloud, dtype=np.float64)
+    n = pts.shape[0]
+    if n < 4:
+        return CloudFeatures(n, (0.0, 0.0, 0.0), 0.0, tuple(beta0), tuple(beta1))
+    centred = pts - pts.mean(axis=0)
+    ev = np.sort(np.linalg.eigvalsh(centred.T @ centred / n))[::-1]
+    ext = tuple(float(math.sqrt(max(v, 0.0))) for v in ev)
+    sample = pts
+    if n > HULL_SAMPLE:
+        sample = pts[np.random.default_rng(seed).choice(n, HULL_SAMPLE, replace=False)]
+    try:
+        from scipy.spatial import ConvexHull
+
+        vol = float(ConvexHull(sample).volume)
+    except Exception:  # flat or degenerate clouds have no 3-D hull (qhull raises)
+        vol = 0.0
+    return CloudFeatures(n, (ext[0], ext[1], ext[2]), vol, tuple(beta0), tuple(beta1))
+
+
+DIRECTIONAL_NAMES = ("facing_share", "facing_mean", "side_share")
+
+
+def directional_features(cloud: NDArray[np.floating], normals: NDArray[np.floating],
+                         directions: NDArray[np.float64]) -> NDArray[np.float64]:
+    """(A, 3) per candidate direction: share of points facing it, mean facing cosine,
+    share of points on its side of the centre."""
+    if len(cloud) == 0:
+        return np.zeros((directions.shape[0], 3))
+    nd = np.asarray(normals, dtype=np.float64) @ directions.T  # (N, A)
+    pd = np.asarray(cloud, dtype=np.float64) @ directions.T
+    return np.stack([(nd > FACING_COS).mean(axis=0), np.clip(nd, 0.0, None).mean(axis=0),
+                     (pd > 0.0).mean(axis=0)], axis=1)

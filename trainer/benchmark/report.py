@@ -1,0 +1,226 @@
+"""The benchmark's report: ``report.md`` with plots, and ``results.json``."""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from trainer.benchmark.episodes import EpisodeResults
+from trainer.benchmark.single import ScoreTable
+from trainer.benchmark.split import DEV_FOLDS, SPLIT_VERSION, TEST_FAMILIES
+from trainer.benchmark.stats import Interval, bootstrap_weights, mean_interval
+
+if TYPE_CHECKING:
+    from trainer.benchmark.run import BenchConfig, BenchResult
+
+PAPER_ANGLE = "61.8 +- 19.2 deg (16 ShapeNet objects x 10 initial views)"
+
+
+def _f(v: float | None, d: int = 3) -> str:
+    return "-" if v is None or not math.isfinite(v) else f"{v:.{d}f}"
+
+
+def _iv(i: Interval | None, d: int = 3) -> str:
+    if i is None:
+        return "(reference)"
+    return f"{_f(i.estimate, d)} [{_f(i.low, d)}, {_f(i.high, d)}]"
+
+
+def score_markdown(t: ScoreTable) -> list[str]:
+    lines = [f"{t.n_states} states of {len(t.objects)} objects; intervals: 95 % two-stage "
+             "bootstrap over objects and states; paired difference = "
+             f"`{t.reference}` minus the method.", "",
+             "| method | normalised score | paired difference | regret | top-1 | top-5 | "
+             "angle to initial (deg) |", "|---|---|---|---|---|---|---|"]
+    for m in t.methods:
+        name = m.method + (" *" if m.privileged else "")
+        lines.append(f"| {name} | {_iv(m.score)} | {_iv(m.vs_reference)} | "
+                     f"{_iv(m.regret, 1)} | {_f(m.top1, 2)} | {_f(m.top5, 2)} | "
+                     f"{m.angle_mean_deg:.1f} +- {m.angle_std_deg:.1f} |")
+    lines += ["", "\\* privileged: sees more than the policy (new surface: the candidate's own "
+              "cloud; oracle: every reward).", ""]
+    fams = sorted(t.per_family)
+    names = [m.method for m in t.methods]
+    lines += ["Normalised score per family:", "",
+              "| method | " + " | ".join(fams) + " |", "|---" * (len(fams) + 1) + "|"]
+    for n in names:
+        lines.append(f"| {n} | " + " | ".join(_iv(t.per_family[f][n], 2) for f in fams) + " |")
+    return lines
+
+
+def episode_summary(ep: EpisodeResults, k: int, reference: str, n_boot: int, seed: int
+                    ) -> list[dict[str, Any]]:
+    ref = ep.per_episode_auc(reference, k)
+    groups = np.array([ep.object_names.index(n) for n in ref.object_names], dtype=np.int64)
+    w = bootstrap_weights(groups, n_boot, seed)
+    out = []
+    for c in ep.choosers:
+        auc = ep.per_episode_auc(c.chooser, k)
+        cov = ep.per_episode_coverage(c.chooser, k)
+        ch = ep.per_episode_chamfer_m(c.chooser, k)
+        out.append({
+            "method": c.chooser, "privileged": c.privileged,
+            "auc": mean_interval(auc.values, w),
+            "coverage": mean_interval(cov.values, w),
+            "chamfer_mm": mean_interval(1000.0 * ch.values, w),
+            "vs_reference": None if c.chooser == reference
+            else mean_interval(ref.values - auc.values, w),
+            "betti_evaluations": int(c.betti_evaluations.sum()),
+            "curve": [float(v) for v in ep.coverage_curve(c.chooser)],
+        })
+    return out
+
+
+def _plots(result: BenchResult, ep_rows: list[dict[str, Any]], out: Path) -> list[str]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    made = []
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for r in ep_rows:
+        ax.plot(range(len(r["curve"])), r["curve"], marker="o", ms=3,
+                ls="--" if r["privileged"] else "-", label=r["method"])
+    ax.set_xlabel("further views")
+    ax.set_ylabel("coverage of the ground truth (2 mm)")
+    ax.set_title("multi-view episodes, test families")
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(out / "coverage.png", dpi=110)
+    plt.close(fig)
+    made.append("coverage.png")
+
+    t = result.test
+    fams = sorted(t.per_family)
+    names = [m.method for m in t.methods]
+    fig, ax = plt.subplots(figsize=(7, 4))
+    width = 0.8 / len(names)
+    for j, n in enumerate(names):
+        vals = [t.per_family[f][n].estimate for f in fams]
+        lo = [t.per_family[f][n].estimate - t.per_family[f][n].low for f in fams]
+        hi = [t.per_family[f][n].high - t.per_family[f][n].estimate for f in fams]
+        ax.bar(np.arange(len(fams)) + j * width, vals, width, yerr=[lo, hi], label=n,
+               capsize=2)
+    ax.set_xticks(np.arange(len(fams)) + 0.4 - width / 2, fams)
+    ax.set_ylabel("normalised score")
+    ax.axhline(0, color="k", lw=0.5)
+    ax.legend(fontsize=6)
+    fig.tight_layout()
+    fig.savefig(out / "score_per_family.png", dpi=110)
+    plt.close(fig)
+    made.append("score_per_family.png")
+
+    g = result.grid
+    fig, axes = plt.subplots(1, 2, figsize=(8, 3.2))
+    for ax, name in zip(axes, ("policy (default)", "lookup (bucket, action)"), strict=True):
+        counts = np.bincount(np.asarray(t.method(name).chosen), minlength=g.n_actions)
+        ax.imshow(counts.reshape(g.n_yaw, g.n_pitch).T, origin="lower", aspect="auto")
+        ax.set_title(f"{name}: chosen buckets", fontsize=8)
+        ax.set_xlabel("yaw bucket")
+        ax.set_ylabel("pitch bucket")
+    fig.tight_layout()
+    fig.savefig(out / "choices.png", dpi=110)
+    plt.close(fig)
+    made.append("choices.png")
+    return made
+
+
+def _jsonable(v: Any) -> Any:
+    if isinstance(v, float):
+        return v if math.isfinite(v) else None
+    if isinstance(v, Interval):
+        return _jsonable(asdict(v))
+    if isinstance(v, dict):
+        return {str(k): _jsonable(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_jsonable(x) for x in v]
+    if isinstance(v, np.integer | np.floating):
+        return _jsonable(v.item())
+    return v
+
+
+def write_report(result: BenchResult, cfg: BenchConfig) -> Path:
+    out = cfg.out_dir
+    out.mkdir(parents=True, exist_ok=True)
+    from trainer.benchmark.run import DEFAULT
+
+    ep = result.episodes
+    ep_rows = (episode_summary(ep, cfg.auc_views, DEFAULT, cfg.n_boot, cfg.seed)
+               if isinstance(ep, EpisodeResults) else [])
+    plots = _plots(result, ep_rows, out) if ep_rows else []
+    s = result.split
+    lines = [
+        "# NBV benchmark", "",
+        f"Split v{SPLIT_VERSION}, by family: test families {list(TEST_FAMILIES)} "
+        f"({len(s.test_objects)} objects here: {', '.join(s.test_objects)}); development "
+        f"families by fold {[list(f) for f in DEV_FOLDS]} ({len(s.dev_objects)} objects, "
+        f"{len(s.folds)} folds). Grid {result.grid.n_yaw} x {result.grid.n_pitch}; "
+        f"alpha {cfg.alpha}. The model tested was trained on {len(result.training_objects)} "
+        "development objects; no test-family object reached training (checked on the "
+        "written models).", "",
+        "## Choice of the default policy (validation folds only)", "",
+        "| candidate | configuration | pooled validation score | per fold |", "|---|---|---|---|",
+    ]
+    for c in result.candidates:
+        mark = " (chosen)" if c.label == result.chosen else ""
+        lines.append(f"| {c.label}{mark} | {c.description} | {_f(c.validation_score)} | "
+                     + ", ".join(_f(v) for v in c.per_fold) + " |")
+    lines += ["", "### All methods on the pooled validation folds", ""]
+    lines += score_markdown(result.validation)
+    lines += ["", "## Test families: single next view", ""]
+    lines += score_markdown(result.test)
+    lines += ["", f"The paper's angle between the initial view and the NBV: {PAPER_ANGLE}.", ""]
+    if ep_rows:
+        k = cfg.auc_views
+        lines += [
+            "## Test families: multi-view episodes against the ground truth", "",
+            f"{cfg.episodes_per_object} episodes per test object from seeded random initial "
+            f"views, {cfg.k_views} further views chosen greedily (state: the union so far). "
+            f"Coverage: share of {20000} ground-truth surface samples within 2 mm of a captured "
+            f"point. AUC@{k}: mean coverage after 1..{k} further views. Chamfer: symmetric, "
+            "mean of both directions' nearest distances, halved. Random: 4 runs per start. "
+            "Intervals over objects and episodes.", "",
+            f"| method | AUC@{k} | paired difference (default - method) | coverage@{k} | "
+            f"Chamfer@{k} (mm) | Betti evaluations |", "|---|---|---|---|---|---|",
+        ]
+        for r in ep_rows:
+            name = r["method"] + (" *" if r["privileged"] else "")
+            lines.append(f"| {name} | {_iv(r['auc'])} | {_iv(r['vs_reference'])} | "
+                         f"{_iv(r['coverage'])} | {_iv(r['chamfer_mm'], 2)} | "
+                         f"{r['betti_evaluations']} |")
+        lines += ["", "Published anchors for scale (30 views, house-scale scenes): GenNBV 92 % "
+                  "coverage / AUC 87 %, Hestia 97 % / 93 %.", ""]
+    lines += [f"![{p}]({p})" for p in plots]
+    lines += ["", "Time per stage: " + ", ".join(f"{k} {v:.0f} s"
+                                                 for k, v in result.seconds.items())]
+    path = out / "report.md"
+    path.write_text("\n".join(lines) + "\n")
+    doc = {
+        "split_version": SPLIT_VERSION, "test_objects": s.test_objects,
+        "dev_objects": s.dev_objects, "families": dict(s.families),
+        "training_objects": result.training_objects, "chosen": result.chosen,
+        "candidates": [asdict(c) for c in result.candidates],
+        "validation": asdict(result.validation), "test": asdict(result.test),
+        "episodes": ep_rows, "seconds": dict(result.seconds),
+    }
+    (out / "results.json").write_text(json.dumps(_jsonable(doc), indent=1))
+    return path
+
+
+def summary_lines(result: BenchResult) -> list[str]:
+    """The test table in a few console lines."""
+    t = result.test
+    out = [f"test families ({t.n_states} states of {len(t.objects)} objects), normalised score "
+           f"[95 % CI]; paired = {t.reference} minus the method:"]
+    for m in t.methods:
+        vs = "" if m.vs_reference is None else f"   paired {_iv(m.vs_reference)}"
+        priv = " (privileged)" if m.privileged else ""
+        out.append(f"  {m.method + priv:40s} {_iv(m.score)}{vs}")
+    return out

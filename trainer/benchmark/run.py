@@ -1,0 +1,245 @@
+"""The benchmark protocol on tables, views and recordings that exist (``run(cfg)``).
+
+1. The objects' families decide the split (:mod:`trainer.benchmark.split`).
+2. Cross-validation over the development families: in every fold each method is fitted
+   on the training families and scored on the validation families. The candidate
+   configurations of the feature policy (:data:`CANDIDATES`) are compared on the pooled
+   validation states; the best one becomes the ``default`` policy. The test families
+   play no part in this.
+3. Every method is fitted on all development families and scored once on the test
+   families (single step), then run in multi-view episodes there.
+
+Capturing, registering and hashing come before (``bench/nbv_bench.py`` runs them).
+"""
+
+from __future__ import annotations
+
+import logging
+import pickle
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from trainer.actions import ActionGrid
+from trainer.benchmark.data import BenchObject, load_objects
+from trainer.benchmark.methods import (
+    BestFixedMethod,
+    FeaturePolicy,
+    FeatureSet,
+    LookupMethod,
+    describe,
+)
+from trainer.benchmark.paper import PaperNetwork, PaperSettings
+from trainer.benchmark.single import ORACLE, RANDOM, ScoreTable, score_table
+from trainer.benchmark.split import SPLIT_VERSION, BenchmarkSplit, check_disjoint, make_split
+from trainer.errors import ConfigError, DataError
+from trainer.policy.baselines import NewSurfaceBaseline, OffsetBaseline
+from trainer.policy.dataset import StateSet, build_states, load_tables
+from trainer.policy.geometry import angle_matrix_deg
+from trainer.tables import ObjectTable
+
+log = logging.getLogger(__name__)
+
+DEFAULT = "policy (default)"
+PAPER = "paper network"
+LOOKUP = "lookup (bucket, action)"
+BEST_FIXED = "best fixed action"
+OFFSET = "offset (yaw +180 deg)"
+NEW_SURFACE = "new surface"
+
+#: Configurations of the feature policy compared on the validation folds.
+CANDIDATES: tuple[tuple[str, FeatureSet], ...] = (
+    ("pose", "pose"),
+    ("view", "view"),
+    ("view_only", "view_only"),
+)
+
+
+@dataclass(frozen=True)
+class BenchConfig:
+    """Inputs and settings of one benchmark evaluation."""
+
+    recordings: tuple[Path, ...]
+    store_dir: Path
+    db: Path
+    out_dir: Path
+    alpha: float = 0.15
+    paper: PaperSettings = field(default_factory=PaperSettings)
+    n_boot: int = 2000
+    episodes_per_object: int = 6
+    k_views: int = 8
+    auc_views: int = 6
+    seed: int = 0
+    objects: tuple[str, ...] | None = None
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.alpha <= 1.0:
+            raise ConfigError(f"alpha must be in [0, 1], got {self.alpha}")
+        if self.auc_views > self.k_views:
+            raise ConfigError(f"auc_views ({self.auc_views}) > k_views ({self.k_views})")
+
+
+@dataclass(frozen=True)
+class CandidateResult:
+    label: str
+    description: str
+    validation_score: float
+    per_fold: tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class BenchResult:
+    split: BenchmarkSplit
+    grid: ActionGrid
+    validation: ScoreTable
+    candidates: tuple[CandidateResult, ...]
+    chosen: str
+    test: ScoreTable
+    episodes: object | None  # trainer.benchmark.episodes.EpisodeResults
+    seconds: Mapping[str, float]
+    training_objects: tuple[str, ...]
+
+
+def _states(objects: Mapping[str, BenchObject], names: Sequence[str], alpha: float) -> StateSet:
+    return build_states({n: objects[n].table for n in names}, alpha, objects=list(names))
+
+
+def _tables(objects: Mapping[str, BenchObject], names: Sequence[str]) -> dict[str, ObjectTable]:
+    return {n: objects[n].table for n in names}
+
+
+def _grid(objects: Mapping[str, BenchObject]) -> ActionGrid:
+    grids = {o.table.grid for o in objects.values()}
+    if len(grids) != 1 or None in grids:
+        raise DataError(f"the objects' tables are on {len(grids)} different (or unknown) grids")
+    g = grids.pop()
+    assert g is not None
+    return g
+
+
+def _baseline_scores(train: StateSet, test: StateSet, objects: Mapping[str, BenchObject], *,
+                     grid: ActionGrid, angles: NDArray[np.float64], seed: int
+                     ) -> dict[str, NDArray[np.float64]]:
+    out = {
+        LOOKUP: LookupMethod().fit(train).scores(test),
+        BEST_FIXED: BestFixedMethod().fit(train).scores(test),
+        OFFSET: OffsetBaseline(grid, angles).scores(test),
+    }
+    clouds = {n: o.views for n, o in objects.items() if n in test.object_names}
+    out[NEW_SURFACE] = NewSurfaceBaseline(clouds, seed=seed).scores(test)
+    return out
+
+
+def _concat_scores(parts: list[tuple[NDArray[np.int64], NDArray[np.float64]]], n: int, A: int
+                   ) -> NDArray[np.float64]:
+    out = np.full((n, A), np.nan)
+    for idx, s in parts:
+        out[idx] = s
+    return out
+
+
+def run(cfg: BenchConfig) -> BenchResult:
+    """Cross-validate, choose, test and write the report to ``cfg.out_dir``."""
+    t0 = time.perf_counter()
+    seconds: dict[str, float] = {}
+    tables = load_tables(cfg.db)
+    objects = load_objects(cfg.recordings, cfg.store_dir, tables, cfg.objects)
+    if not objects:
+        raise DataError(f"no object has a table in {cfg.db}, views in {cfg.store_dir} and a "
+                        f"recording in {list(map(str, cfg.recordings))}")
+    split = make_split({n: o.family for n, o in objects.items()})
+    if not split.test_objects:
+        raise ConfigError("no test-family object among the inputs: nothing to report")
+    grid = _grid(objects)
+    angles = angle_matrix_deg(grid)
+    families = split.families
+    models = cfg.out_dir / "models"
+    models.mkdir(parents=True, exist_ok=True)
+    seconds["load"] = time.perf_counter() - t0
+
+    # ---------------------------------------------------------- cross-validation
+    t = time.perf_counter()
+    dev = _states(objects, split.dev_objects, cfg.alpha)
+    dev_keys = {k: i for i, k in enumerate(dev.keys())}
+    parts: dict[str, list[tuple[NDArray[np.int64], NDArray[np.float64]]]] = {}
+    fold_scores: dict[str, list[float]] = {label: [] for label, _ in CANDIDATES}
+    for fold in split.folds:
+        tr = _states(objects, fold.train_objects, cfg.alpha)
+        va = _states(objects, fold.val_objects, cfg.alpha)
+        idx = np.array([dev_keys[k] for k in va.keys()], dtype=np.int64)  # noqa: SIM118
+        fold_methods = _baseline_scores(tr, va, objects, grid=grid, angles=angles, seed=cfg.seed)
+        for label, fs in CANDIDATES:
+            pol = FeaturePolicy(grid, fs, seed=cfg.seed).fit(tr, objects)
+            fold_methods[f"candidate {label}"] = pol.scores(va, objects)
+        paper = PaperNetwork(models / f"paper-fold{fold.index}.pt").fit(
+            _tables(objects, fold.train_objects), cfg.paper, cfg.alpha)
+        fold_methods[PAPER] = paper.scores(va)
+        for name, s in fold_methods.items():
+            parts.setdefault(name, []).append((idx, s))
+        one = score_table(f"fold {fold.index}", va, {k: v for k, v in fold_methods.items()
+                                                     if k.startswith("candidate")},
+                          families, angles, reference=RANDOM, n_boot=10, seed=cfg.seed)
+        for label, _ in CANDIDATES:
+            fold_scores[label].append(one.method(f"candidate {label}").score.estimate)
+        log.info("fold %d: %s", fold.index, {k: round(v[-1], 3) for k, v in fold_scores.items()})
+    val_scores = {name: _concat_scores(p, dev.n_states, dev.n_actions)
+                  for name, p in parts.items()}
+    covered = np.isfinite(val_scores[LOOKUP]).any(axis=1)
+    dev_val = dev.subset(np.flatnonzero(covered).astype(np.int64))
+    val_scores = {k: v[covered] for k, v in val_scores.items()}
+    pooled = score_table("validation (pooled over folds)", dev_val, val_scores, families, angles,
+                         reference=LOOKUP, privileged=[NEW_SURFACE], n_boot=cfg.n_boot,
+                         seed=cfg.seed)
+    candidates = tuple(
+        CandidateResult(label, describe(FeaturePolicy(grid, fs)),
+                        pooled.method(f"candidate {label}").score.estimate,
+                        tuple(fold_scores[label]))
+        for label, fs in CANDIDATES)
+    best = max(candidates, key=lambda c: c.validation_score)
+    chosen_fs = dict(CANDIDATES)[best.label]
+    seconds["cross-validation"] = time.perf_counter() - t
+
+    # ---------------------------------------------------------- test families, once
+    t = time.perf_counter()
+    train_names = split.dev_objects
+    check_disjoint(train_names, split)
+    train_states = _states(objects, train_names, cfg.alpha)
+    test_states = _states(objects, split.test_objects, cfg.alpha)
+    policy = FeaturePolicy(grid, chosen_fs, seed=cfg.seed).fit(train_states, objects)
+    paper = PaperNetwork(models / "paper-final.pt").fit(_tables(objects, train_names), cfg.paper,
+                                                       cfg.alpha)
+    check_disjoint(paper.checkpoint.training_objects, split)
+    check_disjoint(policy.pose.objects if policy.pose else (), split)
+    with (models / "policy-default.pkl").open("wb") as fh:
+        pickle.dump({"policy": policy, "training_objects": train_names,
+                     "split_version": SPLIT_VERSION}, fh)
+    test_methods = {DEFAULT: policy.scores(test_states, objects), PAPER: paper.scores(test_states)}
+    test_methods.update(_baseline_scores(train_states, test_states, objects, grid=grid,
+                                         angles=angles, seed=cfg.seed))
+    test = score_table("test families", test_states, test_methods, families, angles,
+                       reference=DEFAULT, privileged=[NEW_SURFACE, ORACLE], n_boot=cfg.n_boot,
+                       seed=cfg.seed)
+    seconds["test"] = time.perf_counter() - t
+
+    # ---------------------------------------------------------- multi-view episodes
+    t = time.perf_counter()
+    episodes = None
+    from trainer.benchmark.choosers import run_test_episodes
+
+    episodes = run_test_episodes(objects, split.test_objects, grid, cfg, policy=policy,
+                                 paper=paper, lookup=LookupMethod().fit(train_states),
+                                 best_fixed=BestFixedMethod().fit(train_states))
+    seconds["episodes"] = time.perf_counter() - t
+
+    result = BenchResult(split, grid, pooled, candidates, best.label, test, episodes,
+                         seconds, train_names)
+    from trainer.benchmark.report import write_report
+
+    write_report(result, cfg)
+    return result
+
