@@ -61,6 +61,10 @@ class PaperNetwork:
         train(cfg, tables)
         return self._load(Checkpoint.load(self.path))
 
+    @classmethod
+    def load(cls, path: Path) -> PaperNetwork:
+        return cls(path)._load(Checkpoint.load(path))
+
     def _load(self, ck: Checkpoint) -> PaperNetwork:
         self._ck = ck
         self._net = ck.build_network()

@@ -16,7 +16,7 @@ from trainer.benchmark.split import DEV_FOLDS, SPLIT_VERSION, TEST_FAMILIES
 from trainer.benchmark.stats import Interval, bootstrap_weights, mean_interval
 
 if TYPE_CHECKING:
-    from trainer.benchmark.run import BenchConfig, BenchResult
+    from trainer.benchmark.run import BenchConfig, BenchResult, ModelEvaluation
 
 PAPER_ANGLE = "61.8 +- 19.2 deg (16 ShapeNet objects x 10 initial views)"
 
@@ -177,6 +177,26 @@ def write_report(result: BenchResult, cfg: BenchConfig) -> Path:
     lines += ["", "## Test families: single next view", ""]
     lines += score_markdown(result.test)
     lines += ["", f"The paper's angle between the initial view and the NBV: {PAPER_ANGLE}.", ""]
+    lines += episodes_markdown(ep_rows, cfg)
+    lines += [f"![{p}]({p})" for p in plots]
+    lines += ["", "Time per stage: " + ", ".join(f"{k} {v:.0f} s"
+                                                 for k, v in result.seconds.items())]
+    path = out / "report.md"
+    path.write_text("\n".join(lines) + "\n")
+    doc = {
+        "split_version": SPLIT_VERSION, "test_objects": s.test_objects,
+        "dev_objects": s.dev_objects, "families": dict(s.families),
+        "training_objects": result.training_objects, "chosen": result.chosen,
+        "candidates": [asdict(c) for c in result.candidates],
+        "validation": asdict(result.validation), "test": asdict(result.test),
+        "episodes": ep_rows, "seconds": dict(result.seconds),
+    }
+    (out / "results.json").write_text(json.dumps(_jsonable(doc), indent=1))
+    return path
+
+
+def episodes_markdown(ep_rows: list[dict[str, Any]], cfg: BenchConfig) -> list[str]:
+    lines: list[str] = []
     if ep_rows:
         k = cfg.auc_views
         lines += [
@@ -197,20 +217,28 @@ def write_report(result: BenchResult, cfg: BenchConfig) -> Path:
                          f"{r['betti_evaluations']} |")
         lines += ["", "Published anchors for scale (30 views, house-scale scenes): GenNBV 92 % "
                   "coverage / AUC 87 %, Hestia 97 % / 93 %.", ""]
-    lines += [f"![{p}]({p})" for p in plots]
-    lines += ["", "Time per stage: " + ", ".join(f"{k} {v:.0f} s"
-                                                 for k, v in result.seconds.items())]
+    return lines
+
+
+def write_model_report(ev: ModelEvaluation, cfg: BenchConfig) -> Path:
+    """The report of a given model on given objects."""
+    from trainer.benchmark.run import DEFAULT
+
+    out = cfg.out_dir
+    out.mkdir(parents=True, exist_ok=True)
+    ep = ev.episodes
+    ep_rows = (episode_summary(ep, cfg.auc_views, DEFAULT, cfg.n_boot, cfg.seed)
+               if isinstance(ep, EpisodeResults) else [])
+    lines = ["# NBV benchmark: a given model on given objects", "",
+             f"Model {ev.bundle}, trained on {len(ev.training_objects)} objects."]
+    if ev.leaked:
+        lines.append(f"**Warning:** the model was trained on {', '.join(ev.leaked)}.")
+    lines += ["", "## Single next view", "", *score_markdown(ev.table)]
+    lines += episodes_markdown(ep_rows, cfg)
     path = out / "report.md"
     path.write_text("\n".join(lines) + "\n")
-    doc = {
-        "split_version": SPLIT_VERSION, "test_objects": s.test_objects,
-        "dev_objects": s.dev_objects, "families": dict(s.families),
-        "training_objects": result.training_objects, "chosen": result.chosen,
-        "candidates": [asdict(c) for c in result.candidates],
-        "validation": asdict(result.validation), "test": asdict(result.test),
-        "episodes": ep_rows, "seconds": dict(result.seconds),
-    }
-    (out / "results.json").write_text(json.dumps(_jsonable(doc), indent=1))
+    (out / "results.json").write_text(json.dumps(_jsonable(
+        {"table": asdict(ev.table), "episodes": ep_rows, "leaked": ev.leaked}), indent=1))
     return path
 
 

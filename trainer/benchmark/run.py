@@ -193,7 +193,7 @@ def run(cfg: BenchConfig) -> BenchResult:
     dev_val = dev.subset(np.flatnonzero(covered).astype(np.int64))
     val_scores = {k: v[covered] for k, v in val_scores.items()}
     pooled = score_table("validation (pooled over folds)", dev_val, val_scores, families, angles,
-                         reference=LOOKUP, privileged=[NEW_SURFACE], n_boot=cfg.n_boot,
+                         reference=LOOKUP, privileged=[NEW_SURFACE, ORACLE], n_boot=cfg.n_boot,
                          seed=cfg.seed)
     candidates = tuple(
         CandidateResult(label, describe(FeaturePolicy(grid, fs)),
@@ -207,34 +207,13 @@ def run(cfg: BenchConfig) -> BenchResult:
     # ---------------------------------------------------------- test families, once
     t = time.perf_counter()
     train_names = split.dev_objects
-    check_disjoint(train_names, split)
-    train_states = _states(objects, train_names, cfg.alpha)
-    test_states = _states(objects, split.test_objects, cfg.alpha)
-    policy = FeaturePolicy(grid, chosen_fs, seed=cfg.seed).fit(train_states, objects)
-    paper = PaperNetwork(models / "paper-final.pt").fit(_tables(objects, train_names), cfg.paper,
-                                                       cfg.alpha)
-    check_disjoint(paper.checkpoint.training_objects, split)
-    check_disjoint(policy.pose.objects if policy.pose else (), split)
-    with (models / "policy-default.pkl").open("wb") as fh:
-        pickle.dump({"policy": policy, "training_objects": train_names,
-                     "split_version": SPLIT_VERSION}, fh)
-    test_methods = {DEFAULT: policy.scores(test_states, objects), PAPER: paper.scores(test_states)}
-    test_methods.update(_baseline_scores(train_states, test_states, objects, grid=grid,
-                                         angles=angles, seed=cfg.seed))
-    test = score_table("test families", test_states, test_methods, families, angles,
-                       reference=DEFAULT, privileged=[NEW_SURFACE, ORACLE], n_boot=cfg.n_boot,
-                       seed=cfg.seed)
+    bundle = fit_bundle(objects, train_names, chosen_fs, models, cfg)
+    for trained in (bundle.training_objects, bundle.paper.checkpoint.training_objects,
+                    bundle.policy.pose.objects if bundle.policy.pose else ()):
+        check_disjoint(trained, split)
+    bundle.save(models / BUNDLE_NAME)
+    test, episodes = evaluate_bundle(bundle, objects, split.test_objects, cfg, "test families")
     seconds["test"] = time.perf_counter() - t
-
-    # ---------------------------------------------------------- multi-view episodes
-    t = time.perf_counter()
-    episodes = None
-    from trainer.benchmark.choosers import run_test_episodes
-
-    episodes = run_test_episodes(objects, split.test_objects, grid, cfg, policy=policy,
-                                 paper=paper, lookup=LookupMethod().fit(train_states),
-                                 best_fixed=BestFixedMethod().fit(train_states))
-    seconds["episodes"] = time.perf_counter() - t
 
     result = BenchResult(split, grid, pooled, candidates, best.label, test, episodes,
                          seconds, train_names)
@@ -243,3 +222,122 @@ def run(cfg: BenchConfig) -> BenchResult:
     write_report(result, cfg)
     return result
 
+
+
+BUNDLE_NAME = "bundle.pkl"
+
+
+@dataclass
+class ModelBundle:
+    """Everything fitted on the development families that a test evaluates: the default
+    policy, the pose baselines and the paper network (its checkpoint beside the bundle)."""
+
+    policy: FeaturePolicy
+    lookup: LookupMethod
+    best_fixed: BestFixedMethod
+    paper_checkpoint: Path
+    training_objects: tuple[str, ...]
+    alpha: float
+    split_version: int = SPLIT_VERSION
+
+    @property
+    def paper(self) -> PaperNetwork:
+        return PaperNetwork.load(self.paper_checkpoint)
+
+    def save(self, path: Path) -> None:
+        tmp = path.with_suffix(".tmp")
+        with tmp.open("wb") as fh:
+            pickle.dump(self, fh)
+        tmp.replace(path)
+
+    @classmethod
+    def load(cls, path: Path) -> ModelBundle:
+        if path.is_dir():
+            path = path / BUNDLE_NAME
+        if not path.is_file():
+            raise DataError(f"no model bundle at {path} (written by the benchmark as "
+                            f"report/models/{BUNDLE_NAME})")
+        with path.open("rb") as fh:
+            obj = pickle.load(fh)  # the benchmark's own output
+        if not isinstance(obj, cls):
+            raise DataError(f"{path} is not a benchmark model bundle")
+        return obj
+
+
+def fit_bundle(objects: Mapping[str, BenchObject], train_names: Sequence[str],
+               feature_set: FeatureSet, models: Path, cfg: BenchConfig) -> ModelBundle:
+    grid = _grid(objects)
+    train_states = _states(objects, train_names, cfg.alpha)
+    policy = FeaturePolicy(grid, feature_set, seed=cfg.seed).fit(train_states, objects)
+    paper_path = models / "paper-final.pt"
+    PaperNetwork(paper_path).fit(_tables(objects, train_names), cfg.paper, cfg.alpha)
+    return ModelBundle(policy, LookupMethod().fit(train_states),
+                       BestFixedMethod().fit(train_states), paper_path, tuple(train_names),
+                       cfg.alpha)
+
+
+def evaluate_bundle(bundle: ModelBundle, objects: Mapping[str, BenchObject],
+                    names: Sequence[str], cfg: BenchConfig, label: str
+                    ) -> tuple[ScoreTable, object | None]:
+    """Single-step table and multi-view episodes of a fitted bundle on ``names``."""
+    grid = _grid(objects)
+    if bundle.policy.grid != grid:
+        raise ConfigError(f"the model was fitted on a {bundle.policy.grid.n_yaw} x "
+                          f"{bundle.policy.grid.n_pitch} grid, the objects' tables are "
+                          f"{grid.n_yaw} x {grid.n_pitch}")
+    angles = angle_matrix_deg(grid)
+    states = _states(objects, names, bundle.alpha)
+    paper = bundle.paper
+    methods = {DEFAULT: bundle.policy.scores(states, objects), PAPER: paper.scores(states),
+               LOOKUP: bundle.lookup.scores(states), BEST_FIXED: bundle.best_fixed.scores(states),
+               OFFSET: OffsetBaseline(grid, angles).scores(states)}
+    clouds = {n: objects[n].views for n in names}
+    methods[NEW_SURFACE] = NewSurfaceBaseline(clouds, seed=cfg.seed).scores(states)
+    families = {n: objects[n].family for n in names}
+    table = score_table(label, states, methods, families, angles, reference=DEFAULT,
+                        privileged=[NEW_SURFACE, ORACLE], n_boot=cfg.n_boot, seed=cfg.seed)
+    with_gt = [n for n in names if objects[n].mesh is not None]
+    if len(with_gt) < len(names):
+        log.warning("no ground truth for %s: no multi-view episodes there",
+                    sorted(set(names) - set(with_gt)))
+    episodes = None
+    if with_gt and cfg.k_views > 0:
+        from trainer.benchmark.choosers import run_test_episodes
+
+        episodes = run_test_episodes(objects, with_gt, grid, cfg, policy=bundle.policy,
+                                     paper=paper, lookup=bundle.lookup,
+                                     best_fixed=bundle.best_fixed)
+    return table, episodes
+
+
+@dataclass(frozen=True)
+class ModelEvaluation:
+    """A given model evaluated on given objects (no training)."""
+
+    bundle: Path
+    table: ScoreTable
+    episodes: object | None
+    training_objects: tuple[str, ...]
+    leaked: tuple[str, ...]  # evaluated objects the model was trained on
+
+
+def evaluate_model(cfg: BenchConfig, bundle_path: Path) -> ModelEvaluation:
+    """Evaluate the bundle at ``bundle_path`` on ``cfg.objects`` (default: every object
+    of the inputs it was not trained on); write ``report.md`` to ``cfg.out_dir``."""
+    bundle = ModelBundle.load(bundle_path)
+    tables = load_tables(cfg.db)
+    objects = load_objects(cfg.recordings, cfg.store_dir, tables, cfg.objects)
+    names = tuple(sorted(objects)) if cfg.objects else tuple(
+        n for n in sorted(objects) if n not in bundle.training_objects)
+    if not names:
+        raise ConfigError("no object to evaluate: every object of the inputs was trained on "
+                          f"({', '.join(sorted(objects))}); name some with --objects")
+    leaked = tuple(n for n in names if n in bundle.training_objects)
+    if leaked:
+        log.warning("evaluating objects the model was trained on: %s", list(leaked))
+    table, episodes = evaluate_bundle(bundle, objects, names, cfg, "given objects")
+    ev = ModelEvaluation(bundle_path, table, episodes, bundle.training_objects, leaked)
+    from trainer.benchmark.report import write_model_report
+
+    write_model_report(ev, cfg)
+    return ev
