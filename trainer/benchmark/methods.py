@@ -189,6 +189,7 @@ class FeaturePolicy:
 
     grid: ActionGrid
     feature_set: FeatureSet = "view"
+    residual: bool = False  # fit z - prior and predict prior + trees (needs the prior)
     max_iter: int = 300
     learning_rate: float = 0.05
     max_leaf_nodes: int = 31
@@ -198,9 +199,13 @@ class FeaturePolicy:
     model: object | None = field(default=None, repr=False)
     pose: PoseTable | None = field(default=None, repr=False)
 
+    def __post_init__(self) -> None:
+        if self.residual and self.feature_set == "view_only":
+            raise ConfigError("a residual policy needs the prior: feature_set 'pose' or 'view'")
+
     @property
     def name(self) -> str:
-        return f"policy (trees, {self.feature_set})"
+        return f"policy (trees, {self.feature_set}{', residual' if self.residual else ''})"
 
     def fit(self, states: StateSet, objects: Mapping[str, BenchObject]) -> FeaturePolicy:
         from sklearn.ensemble import HistGradientBoostingRegressor
@@ -217,11 +222,12 @@ class FeaturePolicy:
         x = pair_rows(self.feature_set, state_observations(states, objects), prior, prior_a,
                       self.grid)
         keep = np.isfinite(z).reshape(-1)
+        target = (z - prior) if self.residual else z
         model = HistGradientBoostingRegressor(
             max_iter=self.max_iter, learning_rate=self.learning_rate,
             max_leaf_nodes=self.max_leaf_nodes, l2_regularization=self.l2,
             random_state=self.seed)
-        model.fit(x[keep], z.reshape(-1)[keep])
+        model.fit(x[keep], target.reshape(-1)[keep])
         self.model = model
         return self
 
@@ -232,14 +238,16 @@ class FeaturePolicy:
         prior = t[[o.last_action for o in obs]]
         x = pair_rows(self.feature_set, obs, prior, m, self.grid)
         pred = self.model.predict(x)  # type: ignore[attr-defined]
-        return np.asarray(pred, dtype=np.float64).reshape(len(obs), self.grid.n_actions)
+        out = np.asarray(pred, dtype=np.float64).reshape(len(obs), self.grid.n_actions)
+        return out + prior if self.residual else out
 
     def scores(self, states: StateSet, objects: Mapping[str, BenchObject]) -> NDArray[np.float64]:
         return self.score_observations(state_observations(states, objects))
 
 
 def describe(policy: FeaturePolicy) -> str:
-    return (f"{policy.feature_set} features, {policy.max_iter} trees, lr {policy.learning_rate:g}, "
-            f"{policy.max_leaf_nodes} leaves, l2 {policy.l2:g}")
+    kind = "residual on the lookup prior, " if policy.residual else ""
+    return (f"{kind}{policy.feature_set} features, {policy.max_iter} trees, "
+            f"lr {policy.learning_rate:g}, {policy.max_leaf_nodes} leaves, l2 {policy.l2:g}")
 
 

@@ -51,11 +51,24 @@ BEST_FIXED = "best fixed action"
 OFFSET = "offset (yaw +180 deg)"
 NEW_SURFACE = "new surface"
 
+@dataclass(frozen=True)
+class Candidate:
+    """One configuration of the feature policy compared on the validation folds."""
+
+    label: str
+    feature_set: FeatureSet
+    residual: bool = False
+
+    def policy(self, grid: ActionGrid, seed: int) -> FeaturePolicy:
+        return FeaturePolicy(grid, self.feature_set, residual=self.residual, seed=seed)
+
+
 #: Configurations of the feature policy compared on the validation folds.
-CANDIDATES: tuple[tuple[str, FeatureSet], ...] = (
-    ("pose", "pose"),
-    ("view", "view"),
-    ("view_only", "view_only"),
+CANDIDATES: tuple[Candidate, ...] = (
+    Candidate("pose", "pose"),
+    Candidate("view", "view"),
+    Candidate("view_only", "view_only"),
+    Candidate("view_residual", "view", residual=True),
 )
 
 
@@ -167,15 +180,15 @@ def run(cfg: BenchConfig) -> BenchResult:
     dev = _states(objects, split.dev_objects, cfg.alpha)
     dev_keys = {k: i for i, k in enumerate(dev.keys())}
     parts: dict[str, list[tuple[NDArray[np.int64], NDArray[np.float64]]]] = {}
-    fold_scores: dict[str, list[float]] = {label: [] for label, _ in CANDIDATES}
+    fold_scores: dict[str, list[float]] = {c.label: [] for c in CANDIDATES}
     for fold in split.folds:
         tr = _states(objects, fold.train_objects, cfg.alpha)
         va = _states(objects, fold.val_objects, cfg.alpha)
         idx = np.array([dev_keys[k] for k in va.keys()], dtype=np.int64)  # noqa: SIM118
         fold_methods = _baseline_scores(tr, va, objects, grid=grid, angles=angles, seed=cfg.seed)
-        for label, fs in CANDIDATES:
-            pol = FeaturePolicy(grid, fs, seed=cfg.seed).fit(tr, objects)
-            fold_methods[f"candidate {label}"] = pol.scores(va, objects)
+        for cand in CANDIDATES:
+            pol = cand.policy(grid, cfg.seed).fit(tr, objects)
+            fold_methods[f"candidate {cand.label}"] = pol.scores(va, objects)
         paper = PaperNetwork(models / f"paper-fold{fold.index}.pt").fit(
             _tables(objects, fold.train_objects), cfg.paper, cfg.alpha)
         fold_methods[PAPER] = paper.scores(va)
@@ -184,8 +197,8 @@ def run(cfg: BenchConfig) -> BenchResult:
         one = score_table(f"fold {fold.index}", va, {k: v for k, v in fold_methods.items()
                                                      if k.startswith("candidate")},
                           families, angles, reference=RANDOM, n_boot=10, seed=cfg.seed)
-        for label, _ in CANDIDATES:
-            fold_scores[label].append(one.method(f"candidate {label}").score.estimate)
+        for cand in CANDIDATES:
+            fold_scores[cand.label].append(one.method(f"candidate {cand.label}").score.estimate)
         log.info("fold %d: %s", fold.index, {k: round(v[-1], 3) for k, v in fold_scores.items()})
     val_scores = {name: _concat_scores(p, dev.n_states, dev.n_actions)
                   for name, p in parts.items()}
@@ -196,18 +209,18 @@ def run(cfg: BenchConfig) -> BenchResult:
                          reference=LOOKUP, privileged=[NEW_SURFACE, ORACLE], n_boot=cfg.n_boot,
                          seed=cfg.seed)
     candidates = tuple(
-        CandidateResult(label, describe(FeaturePolicy(grid, fs)),
-                        pooled.method(f"candidate {label}").score.estimate,
-                        tuple(fold_scores[label]))
-        for label, fs in CANDIDATES)
+        CandidateResult(c.label, describe(c.policy(grid, cfg.seed)),
+                        pooled.method(f"candidate {c.label}").score.estimate,
+                        tuple(fold_scores[c.label]))
+        for c in CANDIDATES)
     best = max(candidates, key=lambda c: c.validation_score)
-    chosen_fs = dict(CANDIDATES)[best.label]
+    chosen = next(c for c in CANDIDATES if c.label == best.label)
     seconds["cross-validation"] = time.perf_counter() - t
 
     # ---------------------------------------------------------- test families, once
     t = time.perf_counter()
     train_names = split.dev_objects
-    bundle = fit_bundle(objects, train_names, chosen_fs, models, cfg)
+    bundle = fit_bundle(objects, train_names, chosen, models, cfg)
     for trained in (bundle.training_objects, bundle.paper.checkpoint.training_objects,
                     bundle.policy.pose.objects if bundle.policy.pose else ()):
         check_disjoint(trained, split)
@@ -265,10 +278,10 @@ class ModelBundle:
 
 
 def fit_bundle(objects: Mapping[str, BenchObject], train_names: Sequence[str],
-               feature_set: FeatureSet, models: Path, cfg: BenchConfig) -> ModelBundle:
+               candidate: Candidate, models: Path, cfg: BenchConfig) -> ModelBundle:
     grid = _grid(objects)
     train_states = _states(objects, train_names, cfg.alpha)
-    policy = FeaturePolicy(grid, feature_set, seed=cfg.seed).fit(train_states, objects)
+    policy = candidate.policy(grid, cfg.seed).fit(train_states, objects)
     paper_path = models / "paper-final.pt"
     PaperNetwork(paper_path).fit(_tables(objects, train_names), cfg.paper, cfg.alpha)
     return ModelBundle(policy, LookupMethod().fit(train_states),
