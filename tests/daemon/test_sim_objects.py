@@ -21,7 +21,8 @@ from daemon.sim.objects import (
 )
 from daemon.sim.scene import rod_attachment_y
 
-CAD = [n for n in object_names() if n != "bunny"]
+CAD = ["perforated_cube", "bracket", "gear", "mug", "lattice", "torus_knot", "stool",
+       "pipe_tee", "window"]  # the first catalogue's CAD parts (all with through-holes)
 
 
 @pytest.fixture
@@ -140,5 +141,7 @@ def test_rod_reaches_every_object_from_the_top(name: str) -> None:
     verts, faces = mesh_arrays(name)
     y = rod_attachment_y((verts, faces))
     assert y != 0.0, f"the yaw axis misses {name}: the rod would hang in the air"
-    if name != "mug":  # the mug's rod goes down into the cup to its inner bottom
+    # into a vessel the rod goes down to its inner bottom; past an open bracket or the
+    # chair's back to the part below
+    if name not in {"mug", "cup", "bowl", "jug", "l_bracket", "u_channel", "chair"}:
         assert y < 0.0
