@@ -32,3 +32,7 @@ class NotASessionError(RecordingError):
 
 class InvalidNameError(RecordingError, ValueError):
     """An object name or session id that cannot be used as a directory name."""
+
+
+class MeshFormatError(RecordingError):
+    """A mesh blob (e.g. the ``ground_truth_mesh.ply`` attachment) is malformed."""

@@ -36,7 +36,7 @@ COMPRESSIONS: dict[str, CompressionType] = {
 
 _MEDIA_TYPES = {".toml": "application/toml", ".json": "application/json",
                 ".yaml": "application/yaml", ".yml": "application/yaml",
-                ".rules": "text/plain", ".txt": "text/plain"}
+                ".rules": "text/plain", ".txt": "text/plain", ".ply": "application/x-ply"}
 
 
 def software_version() -> str:
