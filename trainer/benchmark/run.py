@@ -159,12 +159,19 @@ def _concat_scores(parts: list[tuple[NDArray[np.int64], NDArray[np.float64]]], n
 def run(cfg: BenchConfig) -> BenchResult:
     """Cross-validate, choose, test and write the report to ``cfg.out_dir``."""
     t0 = time.perf_counter()
-    seconds: dict[str, float] = {}
     tables = load_tables(cfg.db)
     objects = load_objects(cfg.recordings, cfg.store_dir, tables, cfg.objects)
     if not objects:
         raise DataError(f"no object has a table in {cfg.db}, views in {cfg.store_dir} and a "
                         f"recording in {list(map(str, cfg.recordings))}")
+    return run_on_objects(objects, cfg, load_s=time.perf_counter() - t0)
+
+
+def run_on_objects(objects: Mapping[str, BenchObject], cfg: BenchConfig, load_s: float = 0.0
+                   ) -> BenchResult:
+    """The protocol on loaded objects (see the module)."""
+    t0 = time.perf_counter()
+    seconds: dict[str, float] = {"load": load_s}
     split = make_split({n: o.family for n, o in objects.items()})
     if not split.test_objects:
         raise ConfigError("no test-family object among the inputs: nothing to report")
@@ -173,7 +180,7 @@ def run(cfg: BenchConfig) -> BenchResult:
     families = split.families
     models = cfg.out_dir / "models"
     models.mkdir(parents=True, exist_ok=True)
-    seconds["load"] = time.perf_counter() - t0
+    seconds["split"] = time.perf_counter() - t0
 
     # ---------------------------------------------------------- cross-validation
     t = time.perf_counter()

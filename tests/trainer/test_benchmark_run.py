@@ -1,0 +1,109 @@
+"""The benchmark protocol end to end on small synthetic objects: the split holds (no
+test-family object in any written model), the report and results are written, and a
+saved model evaluates on given objects without retraining."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from trainer.actions import ActionGrid
+from trainer.benchmark.data import BenchObject, view_features
+from trainer.benchmark.features import action_directions
+from trainer.benchmark.paper import PaperSettings
+from trainer.benchmark.run import (
+    DEFAULT,
+    LOOKUP,
+    BenchConfig,
+    ModelBundle,
+    evaluate_bundle,
+    run_on_objects,
+)
+from trainer.policy.checkpoint import Checkpoint
+from trainer.tables import ObjectTable
+
+GRID = ActionGrid(4, 2)
+FAMILIES = {"p1": "perforated", "p2": "perforated", "b1": "bracket", "b2": "organic",
+            "g1": "gear", "v1": "vessel", "k1": "knot", "f1": "frame"}
+
+
+def _sphere_mesh() -> tuple[np.ndarray, np.ndarray]:
+    import trimesh
+
+    m = trimesh.creation.icosphere(subdivisions=2, radius=0.03)
+    return np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int64)
+
+
+def _object(name: str, seed: int) -> BenchObject:
+    rng = np.random.default_rng(seed)
+    verts, faces = _sphere_mesh()
+    pts = verts[faces].mean(axis=1)
+    dirs = action_directions(GRID)
+    views = {}
+    for a in range(GRID.n_actions):
+        seen = pts[(pts / np.linalg.norm(pts, axis=1, keepdims=True)) @ dirs[a] > 0.3]
+        views[a] = (seen + rng.normal(0, 2e-4, seen.shape)).astype(np.float32)
+    A = GRID.n_actions
+    betti = rng.integers(0, 30, size=(A, A, 3, 2)).astype(np.int32)
+    betti = np.maximum(betti, betti.transpose(1, 0, 2, 3))  # symmetric
+    table = ObjectTable(name, (0.002, 0.003, 0.004), betti, np.ones(A, bool), GRID)
+    cams = {a: dirs[a] for a in range(A)}
+    feats = view_features(views, cams, table, GRID)
+    return BenchObject(name, FAMILIES[name], table, views, cams, (verts, faces), feats)
+
+
+@pytest.fixture(scope="module")
+def objects() -> dict[str, BenchObject]:
+    return {n: _object(n, i) for i, n in enumerate(sorted(FAMILIES))}
+
+
+def _cfg(out: Path) -> BenchConfig:
+    return BenchConfig(recordings=(out,), store_dir=out, db=out / "none", out_dir=out / "report",
+                       paper=PaperSettings(cycles=2, train_batches=4, test_batches=1,
+                                           batch_size=8),
+                       n_boot=50, episodes_per_object=1, k_views=2, auc_views=2, progress=False)
+
+
+def test_protocol_keeps_test_families_out_of_training(objects: dict[str, BenchObject],
+                                                       tmp_path: Path) -> None:
+    cfg = _cfg(tmp_path)
+    res = run_on_objects(objects, cfg)
+    test = {"k1", "f1"}
+    assert set(res.split.test_objects) == test
+    assert set(res.test.objects) == test
+    assert not set(res.training_objects) & test
+    # the written models
+    bundle = ModelBundle.load(cfg.out_dir / "models")
+    assert not set(bundle.training_objects) & test
+    assert bundle.policy.pose is not None and not set(bundle.policy.pose.objects) & test
+    for ck_path in (cfg.out_dir / "models").glob("paper-*.pt"):
+        ck = Checkpoint.load(ck_path)
+        assert not set(ck.training_objects) & test, ck_path
+        assert ck.training_objects, ck_path
+    # cross-validation: each fold's paper network never saw its validation families
+    for fold in res.split.folds:
+        ck = Checkpoint.load(cfg.out_dir / "models" / f"paper-fold{fold.index}.pt")
+        assert not set(ck.training_objects) & set(fold.val_objects)
+    # report and results
+    text = (cfg.out_dir / "report.md").read_text()
+    assert "Test families: single next view" in text and "multi-view episodes" in text
+    doc = json.loads((cfg.out_dir / "results.json").read_text())
+    assert not set(doc["training_objects"]) & test
+    assert doc["chosen"] in {c.label for c in res.candidates}
+    names = [m.method for m in res.test.methods]
+    assert DEFAULT in names and LOOKUP in names
+    assert res.test.method(DEFAULT).vs_reference is None
+    assert res.test.method(LOOKUP).vs_reference is not None
+
+
+def test_saved_bundle_evaluates_without_retraining(objects: dict[str, BenchObject],
+                                                   tmp_path: Path) -> None:
+    cfg = _cfg(tmp_path)
+    run_on_objects(objects, cfg)
+    bundle = ModelBundle.load(cfg.out_dir / "models" / "bundle.pkl")
+    table, episodes = evaluate_bundle(bundle, objects, ["k1"], cfg, "given")
+    assert table.objects == ("k1",)
+    assert episodes is not None
