@@ -43,7 +43,9 @@ class PaperNetwork:
         self._net: torch.nn.Module | None = None
 
     def fit(self, tables: Mapping[str, ObjectTable], settings: PaperSettings,
-            alpha: float) -> PaperNetwork:
+            alpha: float, view_voxel_m: float | None = None) -> PaperNetwork:
+        """Train on ``tables`` (or reload an identical finished run at ``path``);
+        ``view_voxel_m``: the views' voxel filter, kept for ``nbv-train predict``."""
         cfg = TrainConfig(
             db=self.path.with_suffix(".tables"), out=self.path, mode="paper", alpha=alpha,
             objects=tuple(sorted(tables)), cycles=settings.cycles,
@@ -58,7 +60,7 @@ class PaperNetwork:
                     and old.training_objects == tuple(sorted(tables))):
                 return self._load(old)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        train(cfg, tables)
+        train(cfg, tables, view_voxel_m=view_voxel_m)
         return self._load(Checkpoint.load(self.path))
 
     @classmethod

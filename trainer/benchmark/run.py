@@ -38,7 +38,7 @@ from trainer.benchmark.single import ORACLE, RANDOM, ScoreTable, score_table
 from trainer.benchmark.split import SPLIT_VERSION, BenchmarkSplit, check_disjoint, make_split
 from trainer.errors import ConfigError, DataError
 from trainer.policy.baselines import NewSurfaceBaseline, OffsetBaseline
-from trainer.policy.dataset import StateSet, build_states, load_tables
+from trainer.policy.dataset import StateSet, build_states, load_tables, table_voxel_size_m
 from trainer.policy.geometry import angle_matrix_deg
 from trainer.tables import ObjectTable
 
@@ -164,11 +164,12 @@ def run(cfg: BenchConfig) -> BenchResult:
     if not objects:
         raise DataError(f"no object has a table in {cfg.db}, views in {cfg.store_dir} and a "
                         f"recording in {list(map(str, cfg.recordings))}")
-    return run_on_objects(objects, cfg, load_s=time.perf_counter() - t0)
+    return run_on_objects(objects, cfg, load_s=time.perf_counter() - t0,
+                          view_voxel_m=table_voxel_size_m(cfg.db))
 
 
-def run_on_objects(objects: Mapping[str, BenchObject], cfg: BenchConfig, load_s: float = 0.0
-                   ) -> BenchResult:
+def run_on_objects(objects: Mapping[str, BenchObject], cfg: BenchConfig, load_s: float = 0.0,
+                   view_voxel_m: float | None = None) -> BenchResult:
     """The protocol on loaded objects (see the module)."""
     t0 = time.perf_counter()
     seconds: dict[str, float] = {"load": load_s}
@@ -227,7 +228,7 @@ def run_on_objects(objects: Mapping[str, BenchObject], cfg: BenchConfig, load_s:
     # ---------------------------------------------------------- test families, once
     t = time.perf_counter()
     train_names = split.dev_objects
-    bundle = fit_bundle(objects, train_names, chosen, models, cfg)
+    bundle = fit_bundle(objects, train_names, chosen, models, cfg, view_voxel_m)
     for trained in (bundle.training_objects, bundle.paper.checkpoint.training_objects,
                     bundle.policy.pose.objects if bundle.policy.pose else ()):
         check_disjoint(trained, split)
@@ -285,12 +286,14 @@ class ModelBundle:
 
 
 def fit_bundle(objects: Mapping[str, BenchObject], train_names: Sequence[str],
-               candidate: Candidate, models: Path, cfg: BenchConfig) -> ModelBundle:
+               candidate: Candidate, models: Path, cfg: BenchConfig,
+               view_voxel_m: float | None = None) -> ModelBundle:
     grid = _grid(objects)
     train_states = _states(objects, train_names, cfg.alpha)
     policy = candidate.policy(grid, cfg.seed).fit(train_states, objects)
     paper_path = models / "paper-final.pt"
-    PaperNetwork(paper_path).fit(_tables(objects, train_names), cfg.paper, cfg.alpha)
+    PaperNetwork(paper_path).fit(_tables(objects, train_names), cfg.paper, cfg.alpha,
+                                 view_voxel_m)
     return ModelBundle(policy, LookupMethod().fit(train_states),
                        BestFixedMethod().fit(train_states), paper_path, tuple(train_names),
                        cfg.alpha)
