@@ -228,7 +228,8 @@ def run_on_objects(objects: Mapping[str, BenchObject], cfg: BenchConfig, load_s:
     # ---------------------------------------------------------- test families, once
     t = time.perf_counter()
     train_names = split.dev_objects
-    bundle = fit_bundle(objects, train_names, chosen, models, cfg, view_voxel_m)
+    bundle = fit_bundle(objects, train_names, chosen, models, cfg,
+                        view_voxel_m=view_voxel_m)
     for trained in (bundle.training_objects, bundle.paper.checkpoint.training_objects,
                     bundle.policy.pose.objects if bundle.policy.pose else ()):
         check_disjoint(trained, split)
@@ -286,7 +287,7 @@ class ModelBundle:
 
 
 def fit_bundle(objects: Mapping[str, BenchObject], train_names: Sequence[str],
-               candidate: Candidate, models: Path, cfg: BenchConfig,
+               candidate: Candidate, models: Path, cfg: BenchConfig, *,
                view_voxel_m: float | None = None) -> ModelBundle:
     grid = _grid(objects)
     train_states = _states(objects, train_names, cfg.alpha)
