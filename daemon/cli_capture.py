@@ -25,6 +25,14 @@ from typing import TYPE_CHECKING
 
 import click
 
+from daemon.cli_object import (
+    SEED_HELP,
+    ObjectChoice,
+    choose_object,
+    mount_object,
+    object_source_options,
+    resolve_seed,
+)
 from daemon.errors import ConfigError, DaemonError
 from recordings.errors import RecordingError
 
@@ -119,14 +127,16 @@ def _firmware_attachments(motor_source: Path, camera_cfg: object) -> dict[str, b
 
 # ------------------------------------------------------------------ run
 @click.command("run")
-@click.option("--object", "object_name", required=True, metavar="NAME",
+@click.option("--object", "object_name", default=None, metavar="NAME",
               help="Object to capture (directory name; with --sim a catalogue object, see "
-                   "`nbv-capture objects`).")
+                   "`nbv-capture objects`, or the name of the --mesh).")
+@object_source_options
 @click.option("--poses", type=click.IntRange(min=1), default=5000, show_default=True,
               envvar="NBV_CAPTURE_POSES", show_envvar=True, help="Planned number of poses.")
-@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
+@click.option("--seed", type=click.IntRange(min=0, max=2**31 - 1), default=None,
               envvar="NBV_CAPTURE_SEED", show_envvar=True,
-              help="Seed of the pose schedule (and of the simulated camera noise).")
+              help="Seed of the pose schedule (and of the simulated rig and camera "
+                   f"noise). {SEED_HELP}")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path),
               default=None, envvar="NBV_CAPTURE_OUT", show_envvar=True,
               help="Recording root; the session goes to OUT/OBJECT/<schedule>-seed<S>. "
@@ -166,10 +176,11 @@ def _firmware_attachments(motor_source: Path, camera_cfg: object) -> dict[str, b
               help="fsync every capture (a power cut loses only the captures in flight, which a "
                    "resumed run takes again).")
 def run_cmd(  # noqa: PLR0917 - one parameter per click option
-    object_name: str, poses: int, seed: int, out_dir: Path | None, motor_config: Path | None,
-    camera_config: Path | None, sim: bool, sim_speed: float | None, stratified: bool,
-    captures_per_segment: int, max_consecutive_failures: int, settle_s: float,
-    port: str | None, camera_serial: str | None, runtime_dir: Path | None,
+    object_name: str | None, mesh_path: Path | None, mesh_units: str | None, fit: bool,
+    mounting: str | None, poses: int, seed: int | None, out_dir: Path | None,
+    motor_config: Path | None, camera_config: Path | None, sim: bool, sim_speed: float | None,
+    stratified: bool, captures_per_segment: int, max_consecutive_failures: int,
+    settle_s: float, port: str | None, camera_serial: str | None, runtime_dir: Path | None,
     lock_dir: Path | None, progress: bool | None, fsync: bool,
 ) -> None:
     """Capture one object: connect, apply and verify the firmware settings, then for each
@@ -180,16 +191,18 @@ def run_cmd(  # noqa: PLR0917 - one parameter per click option
     capture is lost or duplicated. SIGTERM/SIGINT stop after the capture in flight; a
     second signal aborts the move in flight.
 
+    With --sim the object is mounted at a random orientation derived from its name
+    (--mounting) and every segment carries the mounted mesh as the attachment
+    ground_truth_mesh.ply (recordings/FORMAT.md).
+
     \b
     Simulated:  nbv-capture run --sim --object bunny --poses 300
+    Own mesh:   nbv-capture run --sim --mesh part.stl --mesh-units mm --poses 300
     Real rig:   nbv-capture -v run --object mug --poses 5000
     """
     from daemon.schedule import ScheduleKind
-    from recordings.layout import is_valid_name
 
-    if not is_valid_name(object_name):
-        raise click.BadParameter(f"{object_name!r} is not usable as a directory name "
-                                 "(letters, digits, '.', '_', '-')", param_hint="--object")
+    choice = choose_object(object_name, mesh_path, mesh_units, fit, mounting, sim=sim)
     if sim_speed is not None and not sim:
         raise click.UsageError("--sim-speed needs --sim")
     if sim and (port is not None or camera_serial is not None):
@@ -199,7 +212,7 @@ def run_cmd(  # noqa: PLR0917 - one parameter per click option
     speed = sim_speed if sim_speed is not None else DEFAULT_SIM_SPEED
     try:
         result_code = _run(
-            object_name=object_name, poses=poses, seed=seed, out=out,
+            choice=choice, poses=poses, seed=seed, out=out,
             motor_config=motor_config, camera_config=camera_config, sim=sim, sim_speed=speed,
             schedule=ScheduleKind.STRATIFIED if stratified else ScheduleKind.UNIFORM,
             captures_per_segment=captures_per_segment,
@@ -244,7 +257,8 @@ def session_geometry(motor_cfg: MotorRigConfig, camera_cfg: CameraConfig) -> Rig
     return dataclasses.replace(geometry, crop_half_extent_m=crop_m)
 
 
-def _run(*, object_name: str, poses: int, seed: int, out: Path, motor_config: Path | None,
+def _run(*, choice: ObjectChoice, poses: int, seed: int | None, out: Path,
+         motor_config: Path | None,
          camera_config: Path | None, sim: bool, sim_speed: float, schedule: ScheduleKind,
          captures_per_segment: int, max_consecutive_failures: int, settle_s: float,
          port: str | None, camera_serial: str | None, runtime_dir: Path | None,
@@ -269,14 +283,24 @@ def _run(*, object_name: str, poses: int, seed: int, out: Path, motor_config: Pa
     camera_cfg = load_camera_config(camera_config)
     geometry = session_geometry(motor_cfg, camera_cfg)
     attachments = _firmware_attachments(motor_cfg.source, camera_cfg)
+    object_name = choice.name
+    seed, seed_source = resolve_seed(seed, object_name)
+    extra = {"rig": "simulated" if sim else "hardware", "object_seed_source": seed_source}
+    mounted = None
+    if sim:
+        from recordings.meshio import GROUND_TRUTH_ATTACHMENT
+
+        mounted = mount_object(choice, geometry.crop_half_extent_m)
+        if mounted.note:
+            click.echo(f"note: {mounted.note}", err=True)
+        extra.update(sim_speed=f"{sim_speed:g}", **mounted.metadata())
+        attachments[GROUND_TRUTH_ATTACHMENT] = mounted.ground_truth_ply()
     try:
         cfg = SessionConfig(
             object_name=object_name, out_dir=out, poses=poses, seed=seed, schedule=schedule,
             captures_per_segment=captures_per_segment,
             max_consecutive_failures=max_consecutive_failures, fsync=fsync, progress=progress,
-            sim=sim, attachments=attachments,
-            extra={"rig": "simulated" if sim else "hardware",
-                   **({"sim_speed": f"{sim_speed:g}"} if sim else {})},
+            sim=sim, attachments=attachments, extra=extra,
         )
     except ValueError as exc:
         raise click.UsageError(str(exc)) from exc
@@ -301,8 +325,9 @@ def _run(*, object_name: str, poses: int, seed: int, out: Path, motor_config: Pa
             if sim:
                 from daemon.simrig import SimRig
 
+                assert mounted is not None
                 sim_rig = SimRig(motor_cfg, camera_cfg, geometry, object_name,
-                                 sim_speed=sim_speed, seed=seed).start()
+                                 sim_speed=sim_speed, seed=seed, mesh=mounted.mesh).start()
                 bus = sim_rig.bus
                 factory = sim_rig.camera_factory
                 settle = settle_s / sim_speed
@@ -321,9 +346,11 @@ def _run(*, object_name: str, poses: int, seed: int, out: Path, motor_config: Pa
             run_dir = runtime_dir if runtime_dir is not None else default_runtime_dir()
             session = CaptureSession(cfg, rig, geometry, notifier=notifier, stop=stop,
                                      run_dir=run_dir)
-            log.info("event=start object=%s session=%s poses=%d seed=%d schedule=%s rig=%s "
-                     "pid=%d", object_name, cfg.session_dir, poses, seed, schedule.value,
-                     f"sim(x{sim_speed:g})" if sim else motor_cfg.port, os.getpid())
+            log.info("event=start object=%s session=%s poses=%d seed=%d seed_source=%s "
+                     "schedule=%s rig=%s mounting=%s pid=%d", object_name, cfg.session_dir,
+                     poses, seed, seed_source, schedule.value,
+                     f"sim(x{sim_speed:g})" if sim else motor_cfg.port,
+                     choice.mounting if sim else "-", os.getpid())
             try:
                 result = session.run()
             except SessionMismatchError as exc:
@@ -361,7 +388,7 @@ def status_cmd(object_name: str | None, as_json: bool, runtime_dir: Path | None,
     \b
     nbv-capture status                 every daemon (running or finished)
     nbv-capture status --object bunny --json
-    nbv-capture status --session captures/bunny/uniform-seed0
+    nbv-capture status --session captures/bunny/uniform-seed1774468189
     """
     from daemon.status import format_status, list_status, read_status, status_dirs, status_path
 

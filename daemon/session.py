@@ -2,9 +2,10 @@
 record every one of them, resumably.
 
 Session directory
-    ``<out>/<object>/<schedule>-seed<seed>`` (e.g. ``captures/bunny/uniform-seed0``): a
-    pure function of the command line, so re-running the same command (or a restart by
-    systemd) finds the session again.
+    ``<out>/<object>/<schedule>-seed<seed>`` (e.g. ``captures/bunny/uniform-seed1774468189``,
+    the seed resolved from the object name unless given): a pure function of the command
+    line, so re-running the same command (or a restart by systemd) finds the session
+    again.
 
 Resume
     The session on disk is read with the tolerant reader (a segment whose writer died is
@@ -17,7 +18,8 @@ Resume
     the result is the set of poses an uninterrupted run produces; nothing is lost (a
     capture torn by a crash is not complete and is captured again) and nothing is
     duplicated (a complete index is never visited again). Resuming with other settings
-    (seed, schedule, planned count, rig limits) is refused (:class:`SessionMismatchError`).
+    (seed, schedule, planned count, rig limits; on the simulated rig the object's source,
+    mounting or mesh) is refused (:class:`SessionMismatchError`).
 
 Writes
     With ``pipeline_writes`` (the default) capture k is written (encoded, compressed,
@@ -266,8 +268,16 @@ def _fsync_dir(directory: Path) -> None:
         os.close(fd)
 
 
+# ``extra`` keys of the object on the simulated rig that a resumed run must keep
+_OBJECT_KEYS = (("object_source", "object source (catalogue or --mesh)"),
+                ("object_mounting", "object mounting (--mounting)"),
+                ("object_mesh_sha256", "object mesh (catalogue version or --mesh file)"))
+
+
 def check_compatible(existing: SessionMeta, wanted: SessionMeta, session_dir: Path) -> None:
-    """Refuse to resume a session recorded with other settings (names the difference)."""
+    """Refuse to resume a session recorded with other settings (names the difference):
+    seed, schedule, planned count, rig geometry, and on the simulated rig the object's
+    source, mounting and mesh."""
     pairs: list[tuple[str, Any, Any]] = [
         ("object", existing.object_name, wanted.object_name),
         ("seed", existing.seed, wanted.seed),
@@ -282,6 +292,16 @@ def check_compatible(existing: SessionMeta, wanted: SessionMeta, session_dir: Pa
                 f"session {session_dir} was recorded with {what} = {have!r}, not {want!r}; "
                 f"re-run with the original settings to resume it, or choose another "
                 f"--out/--seed for a new session"
+            )
+    for key, what in _OBJECT_KEYS:
+        have, want = existing.extra.get(key), wanted.extra.get(key)
+        if have != want:
+            raise SessionMismatchError(
+                f"session {session_dir} was recorded with another {what}: "
+                f"{have if have is not None else 'none recorded'!s} there, "
+                f"{want if want is not None else 'none'!s} now; the object would not sit (or "
+                f"not be) the same on the rig: re-run with the original --mounting/--mesh "
+                f"settings to resume it, or choose another --out/--seed for a new session"
             )
     if existing.rig != wanted.rig:
         raise SessionMismatchError(

@@ -2,7 +2,8 @@
 
 :class:`SimRig` starts the Dynamixel emulator in its own process on a pseudo-terminal,
 connects the real driver (:class:`DynamixelBus`, i.e. dynamixel-sdk) to it, and builds
-simulated D415 cameras that render the chosen catalogue object at the pose the motor bus
+simulated D415 cameras that render the chosen object (a canonical catalogue mesh, or the
+mounted mesh given as ``mesh``, :mod:`daemon.sim.mounting`) at the pose the motor bus
 read back after the last move (:class:`ReadbackTracker`): the camera sees what the
 encoders report, exactly as on the real rig. ``sim_speed`` is the emulator's time scale
 (motion runs that many times faster than real time).
@@ -25,6 +26,7 @@ if TYPE_CHECKING:
     from daemon.motors.config import MotorRigConfig
     from daemon.motors.driver import DynamixelBus
     from daemon.sim.dxl_emulator import EmulatorProcess
+    from daemon.sim.scene import Mesh
     from recordings.rig import RigGeometry
 
 log = logging.getLogger(__name__)
@@ -107,12 +109,17 @@ class SimRig:
         *,
         sim_speed: float = 50.0,
         seed: int = 0,
+        mesh: Mesh | None = None,
     ) -> None:
-        from daemon.sim.objects import object_spec
+        """``mesh``: render these (the mounted object: vertices in metres in the object
+        frame, faces) instead of the canonical catalogue mesh of ``object_name``."""
+        from daemon.sim.catalogue import object_spec
 
         if sim_speed <= 0:
             raise ValueError(f"--sim-speed must be > 0, got {sim_speed}")
-        object_spec(object_name)  # UnknownObjectError (a ConfigError) names the catalogue
+        if mesh is None:
+            object_spec(object_name)  # UnknownObjectError (a ConfigError) names the catalogue
+        self.mesh = mesh
         self.motor_config = motor_config
         self.camera_config = camera_config
         self.geometry = geometry
@@ -156,7 +163,7 @@ class SimRig:
             raise RuntimeError("SimRig.start() first")
         self.cameras_made += 1
         cam = SimCamera(self.camera_config, self.geometry, self.object_name,
-                        self._bus.positions, seed=self.seed)
+                        self._bus.positions, seed=self.seed, mesh=self.mesh)
         self.last_camera = cam
         return cam
 

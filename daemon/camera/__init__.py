@@ -5,7 +5,8 @@
 * :class:`daemon.camera.realsense.RealSenseCamera` ``(config, rig, serial=None, *,
   playback_file=None)``: the D415 over ``rs.pipeline`` (or a recorded file).
 * :class:`daemon.camera.sim.SimCamera` ``(config, rig, object_name, pose_provider,
-  seed=0)``: renders a catalogue object (:mod:`daemon.sim.objects`) on the simulated rig.
+  seed=0, *, mesh=None)``: renders a catalogue object (:mod:`daemon.sim.catalogue`), or
+  the given (mounted, :mod:`daemon.sim.mounting`) mesh, on the simulated rig.
 * :func:`daemon.camera.config.load_camera_config` ``(path=None)``: the typed settings
   (``firmware_config/camera/d415.toml``).
 

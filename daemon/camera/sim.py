@@ -67,9 +67,10 @@ class SimCamera(CameraDriver):
     def __init__(self, config: CameraConfig, rig: RigGeometry, object_name: str,
                  pose_provider: PoseProvider, seed: int = 0, *,
                  mesh: tuple[NDArray[np.float32], NDArray[np.int32]] | None = None) -> None:
-        """``mesh``: render these (vertices in metres in the object frame, faces)
-        instead of the catalogue object; ``object_name`` is then only a label."""
-        from daemon.sim.objects import object_spec
+        """``mesh``: render these (vertices in metres in the object frame, faces; e.g. the
+        mounted object of :mod:`daemon.sim.mounting`) instead of the canonical catalogue
+        mesh of ``object_name``, which is then only a label."""
+        from daemon.sim.catalogue import object_spec
 
         super().__init__(config, rig)
         if mesh is None:
@@ -117,8 +118,8 @@ class SimCamera(CameraDriver):
 
     # ------------------------------------------------------------------ hooks
     def _build_scene(self) -> None:
+        from daemon.sim.catalogue import mesh_arrays
         from daemon.sim.d415_noise import D415NoiseModel, FrameSynthesizer
-        from daemon.sim.objects import mesh_arrays
         from daemon.sim.scene import RigScene
 
         intr = sim_intrinsics(self.config)

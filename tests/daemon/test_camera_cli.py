@@ -24,18 +24,19 @@ def _run(*args: str) -> tuple[int, str]:
     return result.exit_code, result.output
 
 
-def test_objects_lists_the_catalogue_with_held_out_marked() -> None:
+def test_objects_lists_the_catalogue_with_families() -> None:
     code, out = _run("objects")
     assert code == 0
     lines = out.strip().splitlines()
     for spec in catalogue():
         line = next(ln for ln in lines if ln.split()[0] == spec.name)
-        assert ("held-out" in line) == spec.held_out
+        assert line.split()[1] == spec.family
+    assert lines[-1].endswith("families")
     code, out = _run("objects", "--json")
     assert code == 0
     data = json.loads(out)
     assert [d["name"] for d in data] == [s.name for s in catalogue()]
-    assert any(d["held_out"] for d in data)
+    assert [d["family"] for d in data] == [s.family for s in catalogue()]
 
 
 def test_snapshot_sim_writes_cloud_and_preview(tmp_path: Path) -> None:
