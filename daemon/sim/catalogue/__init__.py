@@ -65,7 +65,7 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-CATALOGUE_VERSION = 2  # 2: 39 objects in 10 families, ObjectSpec.family
+CATALOGUE_VERSION = 2  # 2: 40 objects in 10 families, ObjectSpec.family
 
 
 class UnknownObjectError(ConfigError):
