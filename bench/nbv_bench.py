@@ -138,6 +138,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scheduler", default=None, help="Dask scheduler for the hash table")
     ap.add_argument("--seed", type=int, default=None,
                     help="capture seed for every object (default: each object's own)")
+    ap.add_argument("--cv-only", action="store_true",
+                    help="stop after the cross-validation and the choice of the default "
+                         "policy: nothing is computed on the test families")
+    ap.add_argument("--model", type=Path, default=None,
+                    help="evaluate this model bundle (report/models/bundle.pkl of an earlier "
+                         "run) on the objects instead of training: every object it was not "
+                         "trained on, or those of --objects/--mesh")
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
@@ -182,17 +189,30 @@ def main(argv: list[str] | None = None) -> int:
     from trainer.benchmark.report import summary_lines
     from trainer.benchmark.run import BenchConfig, run
 
+    evaluated = (tuple(objects) + tuple(p.stem for p in args.mesh)
+                 if args.model and (args.objects or args.mesh) else None)
     cfg = BenchConfig(
-        recordings=(rec,), store_dir=store, db=db, out_dir=out / "report",
+        recordings=(rec,), store_dir=store, db=db,
+        out_dir=out / ("report" if args.model is None else "model-report"),
+        cv_only=args.cv_only, objects=evaluated,
         paper=replace(PaperSettings(), cycles=size.paper_cycles,
                       train_batches=size.paper_train_batches),
         n_boot=size.n_boot, episodes_per_object=size.episodes_per_object,
         progress=not args.no_progress,
     )
-    result = run(cfg)
-    stages["evaluate"] = time.perf_counter() - t
-    for line in summary_lines(result):
-        print(line)
+    if args.model is not None:
+        from trainer.benchmark.run import evaluate_model
+
+        ev = evaluate_model(cfg, args.model)
+        stages["evaluate"] = time.perf_counter() - t
+        print(f"model {args.model} on {', '.join(ev.table.objects)}:")
+        for m in ev.table.methods:
+            print(f"  {m.method:40s} {m.score.fmt()}")
+    else:
+        result = run(cfg)
+        stages["evaluate"] = time.perf_counter() - t
+        for line in summary_lines(result, cfg.auc_views):
+            print(line)
     total = time.perf_counter() - t0
     print("nbv_bench: " + ", ".join(f"{k} {v / 60:.1f} min" for k, v in stages.items())
           + f"; total {total / 60:.1f} min; load average {os.getloadavg()[0]:.2f}")

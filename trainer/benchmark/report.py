@@ -98,6 +98,7 @@ def _plots(result: BenchResult, ep_rows: list[dict[str, Any]], out: Path) -> lis
     made.append("coverage.png")
 
     t = result.test
+    assert t is not None
     fams = sorted(t.per_family)
     names = [m.method for m in t.methods]
     fig, ax = plt.subplots(figsize=(7, 4))
@@ -154,7 +155,7 @@ def write_report(result: BenchResult, cfg: BenchConfig) -> Path:
     ep = result.episodes
     ep_rows = (episode_summary(ep, cfg.auc_views, DEFAULT, cfg.n_boot, cfg.seed)
                if isinstance(ep, EpisodeResults) else [])
-    plots = _plots(result, ep_rows, out) if ep_rows else []
+    plots = _plots(result, ep_rows, out) if ep_rows and result.test is not None else []
     s = result.split
     lines = [
         "# NBV benchmark", "",
@@ -174,9 +175,14 @@ def write_report(result: BenchResult, cfg: BenchConfig) -> Path:
                      + ", ".join(_f(v) for v in c.per_fold) + " |")
     lines += ["", "### All methods on the pooled validation folds", ""]
     lines += score_markdown(result.validation)
-    lines += ["", "## Test families: single next view", ""]
-    lines += score_markdown(result.test)
-    lines += ["", f"The paper's angle between the initial view and the NBV: {PAPER_ANGLE}.", ""]
+    if result.test is None:
+        lines += ["", "Cross-validation only (`--cv-only`): the test families were not "
+                  "evaluated.", ""]
+    else:
+        lines += ["", "## Test families: single next view", ""]
+        lines += score_markdown(result.test)
+        lines += ["", f"The paper's angle between the initial view and the NBV: {PAPER_ANGLE}.",
+                  ""]
     lines += episodes_markdown(ep_rows, cfg)
     lines += [f"![{p}]({p})" for p in plots]
     lines += ["", "Time per stage: " + ", ".join(f"{k} {v:.0f} s"
@@ -188,7 +194,8 @@ def write_report(result: BenchResult, cfg: BenchConfig) -> Path:
         "dev_objects": s.dev_objects, "families": dict(s.families),
         "training_objects": result.training_objects, "chosen": result.chosen,
         "candidates": [asdict(c) for c in result.candidates],
-        "validation": asdict(result.validation), "test": asdict(result.test),
+        "validation": asdict(result.validation),
+        "test": None if result.test is None else asdict(result.test),
         "episodes": ep_rows, "seconds": dict(result.seconds),
     }
     (out / "results.json").write_text(json.dumps(_jsonable(doc), indent=1))
@@ -242,13 +249,24 @@ def write_model_report(ev: ModelEvaluation, cfg: BenchConfig) -> Path:
     return path
 
 
-def summary_lines(result: BenchResult) -> list[str]:
-    """The test table in a few console lines."""
-    t = result.test
-    out = [f"test families ({t.n_states} states of {len(t.objects)} objects), normalised score "
+def summary_lines(result: BenchResult, auc_views: int = 6) -> list[str]:
+    """The test table in a few console lines (the validation table with ``--cv-only``)."""
+    t = result.test if result.test is not None else result.validation
+    out = [f"choice on the validation folds: {result.chosen} ("
+           + ", ".join(f"{c.label} {c.validation_score:.3f}" for c in result.candidates) + ")",
+           f"{t.label} ({t.n_states} states of {len(t.objects)} objects), normalised score "
            f"[95 % CI]; paired = {t.reference} minus the method:"]
     for m in t.methods:
         vs = "" if m.vs_reference is None else f"   paired {_iv(m.vs_reference)}"
         priv = " (privileged)" if m.privileged else ""
         out.append(f"  {m.method + priv:40s} {_iv(m.score)}{vs}")
+    ep = result.episodes
+    if isinstance(ep, EpisodeResults):
+        k = min(auc_views, ep.config.k_views)
+        out.append(f"multi-view episodes ({len(ep.object_names)} objects x "
+                   f"{ep.config.n_episodes_per_object}): coverage AUC@{k}, coverage@{k}")
+        for c in ep.choosers:
+            priv = " (privileged)" if c.privileged and "privileged" not in c.chooser else ""
+            out.append(f"  {c.chooser + priv:40s} {ep.auc(c.chooser, k):.3f}   "
+                       f"{ep.final_coverage(c.chooser, k):.3f}")
     return out

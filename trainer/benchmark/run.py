@@ -88,6 +88,7 @@ class BenchConfig:
     auc_views: int = 6
     seed: int = 0
     objects: tuple[str, ...] | None = None
+    cv_only: bool = False  # stop after the choice on the validation folds (no test figures)
     progress: bool = True
 
     def __post_init__(self) -> None:
@@ -112,7 +113,7 @@ class BenchResult:
     validation: ScoreTable
     candidates: tuple[CandidateResult, ...]
     chosen: str
-    test: ScoreTable
+    test: ScoreTable | None  # None: cross-validation only (nothing looked at the test)
     episodes: object | None  # trainer.benchmark.episodes.EpisodeResults
     seconds: Mapping[str, float]
     training_objects: tuple[str, ...]
@@ -224,6 +225,14 @@ def run_on_objects(objects: Mapping[str, BenchObject], cfg: BenchConfig, load_s:
     best = max(candidates, key=lambda c: c.validation_score)
     chosen = next(c for c in CANDIDATES if c.label == best.label)
     seconds["cross-validation"] = time.perf_counter() - t
+
+    if cfg.cv_only:
+        result = BenchResult(split, grid, pooled, candidates, best.label, None, None, seconds,
+                             split.dev_objects)
+        from trainer.benchmark.report import write_report
+
+        write_report(result, cfg)
+        return result
 
     # ---------------------------------------------------------- test families, once
     t = time.perf_counter()
