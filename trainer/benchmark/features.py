@@ -8,11 +8,12 @@ Per cloud (state) features, :class:`CloudFeatures`: point count, the extents alo
 cloud's principal axes, the convex hull's volume, and the Betti numbers per radius.
 Per (state, candidate) features, :func:`directional_features`: with the cloud's normals
 (estimated per view and oriented towards the camera that saw it) and the candidate's
-viewing direction ``d`` (unit, object centre -> camera), the share of points whose
-surface faces the candidate (``n . d > 0.3``), the mean of ``max(n . d, 0)``, and the
-share of points on the candidate's side of the object centre (``p . d > 0``): a cheap
-estimate of how much of what is already seen the candidate sees again (overlap joins
-components, a view of nothing seen adds new ones).
+viewing direction ``d`` (unit, object centre -> camera), how much of what is already seen
+the candidate would see again and how: the shares of points facing it, at a grazing
+angle and frontally, the share on its side of the centre, the area the cloud (and its
+part facing the candidate) covers projected along ``d``, and the cloud's depth spread
+along ``d`` and extents across it. On the validation folds the projected areas and
+extents lifted the policy most (see the benchmark report for the figures).
 """
 
 from __future__ import annotations
@@ -108,16 +109,59 @@ def cloud_features(cloud: NDArray[np.floating], beta0: Sequence[int], beta1: Seq
     return CloudFeatures(n, (ext[0], ext[1], ext[2]), vol, tuple(beta0), tuple(beta1))
 
 
-DIRECTIONAL_NAMES = ("facing_share", "facing_mean", "side_share")
+DIRECTIONAL_NAMES = ("facing_share", "facing_mean", "side_share", "projected_cm2",
+                     "facing_projected_cm2", "grazing_share", "frontal_share", "depth_std_mm",
+                     "width_mm", "height_mm", "coarse_projected_cm2")
+PROJECTION_CELL_M = 0.004
+COARSE_CELL_M = 0.008
+
+
+def image_axes(direction: NDArray[np.float64]) -> tuple[NDArray[np.float64],
+                                                        NDArray[np.float64]]:
+    """Two unit vectors spanning the plane normal to ``direction``."""
+    d = direction / np.linalg.norm(direction)
+    helper = np.array([1.0, 0.0, 0.0]) if abs(d[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    u = np.cross(d, helper)
+    u /= np.linalg.norm(u)
+    return u, np.cross(d, u)
+
+
+def projected_area_m2(points: NDArray[np.float64], direction: NDArray[np.float64],
+                      cell_m: float = PROJECTION_CELL_M) -> float:
+    """Area of the cells (``cell_m`` squares) that ``points`` occupy when projected along
+    ``direction`` onto the plane through the centre normal to it."""
+    if points.shape[0] == 0:
+        return 0.0
+    u, v = image_axes(direction)
+    ij = np.floor(np.stack([points @ u, points @ v], axis=1) / cell_m).astype(np.int64)
+    keys = (ij[:, 0] + (1 << 20)) * (1 << 21) + (ij[:, 1] + (1 << 20))
+    return float(np.unique(keys).size) * cell_m * cell_m
 
 
 def directional_features(cloud: NDArray[np.floating], normals: NDArray[np.floating],
                          directions: NDArray[np.float64]) -> NDArray[np.float64]:
-    """(A, 3) per candidate direction: share of points facing it, mean facing cosine,
-    share of points on its side of the centre."""
+    """(A, F) per candidate direction (:data:`DIRECTIONAL_NAMES`): share of points facing
+    it, mean facing cosine, share of points on its side of the centre, the projected area
+    of the cloud seen along it and of its points facing it (cm^2; what of the known
+    surface it would see again), the shares seen at a grazing angle and frontally, the
+    cloud's depth spread along it and its extents across it (mm), and the projected area
+    on a coarser grid."""
     if len(cloud) == 0:
-        return np.zeros((directions.shape[0], 3))
+        return np.zeros((directions.shape[0], len(DIRECTIONAL_NAMES)))
+    pts = np.asarray(cloud, dtype=np.float64)
     nd = np.asarray(normals, dtype=np.float64) @ directions.T  # (N, A)
-    pd = np.asarray(cloud, dtype=np.float64) @ directions.T
-    return np.stack([(nd > FACING_COS).mean(axis=0), np.clip(nd, 0.0, None).mean(axis=0),
-                     (pd > 0.0).mean(axis=0)], axis=1)
+    pd = pts @ directions.T
+    facing = nd > FACING_COS
+    area = np.array([projected_area_m2(pts, d) for d in directions]) * 1e4
+    coarse = np.array([projected_area_m2(pts, d, COARSE_CELL_M) for d in directions]) * 1e4
+    facing_area = np.array([projected_area_m2(pts[facing[:, a]], directions[a])
+                            for a in range(directions.shape[0])]) * 1e4
+    extents = []
+    for d in directions:
+        u, v = image_axes(d)
+        extents.append((1000.0 * float(np.std(pts @ u)), 1000.0 * float(np.std(pts @ v))))
+    ext = np.sort(np.array(extents), axis=1)[:, ::-1]  # larger first
+    return np.stack([facing.mean(axis=0), np.clip(nd, 0.0, None).mean(axis=0),
+                     (pd > 0.0).mean(axis=0), area, facing_area,
+                     ((nd > 0.0) & (nd < FACING_COS)).mean(axis=0), (nd > 0.8).mean(axis=0),
+                     1000.0 * pd.std(axis=0), ext[:, 0], ext[:, 1], coarse], axis=1)

@@ -11,7 +11,9 @@ action of highest score). States are (object, initial bucket) pairs; the objects
 * :class:`FeaturePolicy`: gradient-boosted trees on (state, action) features: the
   lookup of per-state standardised rewards as a prior, the relative pose, and the
   observation (:mod:`trainer.benchmark.features`). Trained on per-state standardised
-  rewards (only the ranking within a state matters for the choice). Its lookup feature
+  rewards (``target="z"``: only the ranking within a state matters for the choice) or
+  on rewards minus the state's mean (``"centred"``: states weigh by their spread, as in
+  the normalised score). Its lookup feature
   for a training state leaves that state's object out, so that the trees learn how far
   the prior transfers to an unseen object.
 """
@@ -33,6 +35,8 @@ from trainer.policy.dataset import StateSet
 from trainer.policy.geometry import angle_matrix_deg
 
 FeatureSet = Literal["pose", "view", "view_only"]
+Weighting = Literal["none", "spread"]
+Target = Literal["z", "centred"]
 
 
 def standardised_rewards(states: StateSet) -> NDArray[np.float64]:
@@ -41,6 +45,12 @@ def standardised_rewards(states: StateSet) -> NDArray[np.float64]:
     mu = np.nanmean(r, axis=1, keepdims=True)
     sd = np.nanstd(r, axis=1, keepdims=True)
     return np.asarray((r - mu) / np.where(sd > 1e-9, sd, 1.0))
+
+
+def centred_rewards(states: StateSet) -> NDArray[np.float64]:
+    """(N, A) rewards minus the mean of each state's allowed rewards (NaN masked)."""
+    r = np.where(states.mask, states.rewards, np.nan)
+    return np.asarray(r - np.nanmean(r, axis=1, keepdims=True))
 
 
 @dataclass(frozen=True)
@@ -190,6 +200,12 @@ class FeaturePolicy:
     grid: ActionGrid
     feature_set: FeatureSet = "view"
     residual: bool = False  # fit z - prior and predict prior + trees (needs the prior)
+    # "spread": each state's rows weigh its reward spread (the std of its rewards), as the
+    # normalised score does (it sums rewards over states); "none": every state alike
+    weighting: Weighting = "none"
+    # "z": rewards standardised per state; "centred": minus the state's mean only, so
+    # that states weigh by their spread as in the normalised score's sums
+    target: Target = "z"
     max_iter: int = 300
     learning_rate: float = 0.05
     max_leaf_nodes: int = 31
@@ -210,7 +226,8 @@ class FeaturePolicy:
     def fit(self, states: StateSet, objects: Mapping[str, BenchObject]) -> FeaturePolicy:
         from sklearn.ensemble import HistGradientBoostingRegressor
 
-        z = standardised_rewards(states)
+        z = (standardised_rewards(states) if self.target == "z"
+             else centred_rewards(states))
         self.pose = PoseTable.fit(states, z)
         prior = np.zeros((states.n_states, states.n_actions))
         prior_a = np.zeros((states.n_states, states.n_actions))
@@ -223,11 +240,16 @@ class FeaturePolicy:
                       self.grid)
         keep = np.isfinite(z).reshape(-1)
         target = (z - prior) if self.residual else z
+        weight = None
+        if self.weighting == "spread":
+            sd = np.nanstd(np.where(states.mask, states.rewards, np.nan), axis=1)
+            w = np.broadcast_to((sd / max(float(np.mean(sd)), 1e-9))[:, None], z.shape)
+            weight = w.reshape(-1)[keep]
         model = HistGradientBoostingRegressor(
             max_iter=self.max_iter, learning_rate=self.learning_rate,
             max_leaf_nodes=self.max_leaf_nodes, l2_regularization=self.l2,
             random_state=self.seed)
-        model.fit(x[keep], target.reshape(-1)[keep])
+        model.fit(x[keep], target.reshape(-1)[keep], sample_weight=weight)
         self.model = model
         return self
 
@@ -247,6 +269,10 @@ class FeaturePolicy:
 
 def describe(policy: FeaturePolicy) -> str:
     kind = "residual on the lookup prior, " if policy.residual else ""
+    if policy.weighting != "none":
+        kind += f"{policy.weighting}-weighted states, "
+    if policy.target != "z":
+        kind += f"{policy.target} rewards, "
     return (f"{kind}{policy.feature_set} features, {policy.max_iter} trees, "
             f"lr {policy.learning_rate:g}, {policy.max_leaf_nodes} leaves, l2 {policy.l2:g}")
 

@@ -31,6 +31,8 @@ from trainer.benchmark.methods import (
     FeaturePolicy,
     FeatureSet,
     LookupMethod,
+    Target,
+    Weighting,
     describe,
 )
 from trainer.benchmark.paper import PaperNetwork, PaperSettings
@@ -58,9 +60,18 @@ class Candidate:
     label: str
     feature_set: FeatureSet
     residual: bool = False
+    weighting: Weighting = "none"
+    target: Target = "z"
+    max_iter: int = 300
+    max_leaf_nodes: int = 31
+    learning_rate: float = 0.05
 
     def policy(self, grid: ActionGrid, seed: int) -> FeaturePolicy:
-        return FeaturePolicy(grid, self.feature_set, residual=self.residual, seed=seed)
+        return FeaturePolicy(grid, self.feature_set, residual=self.residual,
+                             weighting=self.weighting, target=self.target,
+                             max_iter=self.max_iter,
+                             max_leaf_nodes=self.max_leaf_nodes,
+                             learning_rate=self.learning_rate, seed=seed)
 
 
 #: Configurations of the feature policy compared on the validation folds.
@@ -69,6 +80,9 @@ CANDIDATES: tuple[Candidate, ...] = (
     Candidate("view", "view"),
     Candidate("view_only", "view_only"),
     Candidate("view_residual", "view", residual=True),
+    Candidate("view_only_spread", "view_only", weighting="spread"),
+    Candidate("view_only_centred", "view_only", target="centred", max_iter=600),
+    Candidate("view_centred", "view", target="centred", max_iter=600),
 )
 
 
