@@ -133,7 +133,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--mesh", action="append", default=[], type=Path,
                     help="a user's mesh to capture and evaluate too (repeatable)")
     ap.add_argument("--mesh-units", default="mm", help="units of the --mesh files")
-    ap.add_argument("--jobs", type=int, default=2, help="objects captured at once")
+    ap.add_argument("--jobs", type=int, default=3,
+                    help="objects captured at once (a capture keeps about half a core busy)")
     ap.add_argument("--workers", type=int, default=None, help="hash workers (default: all cores)")
     ap.add_argument("--scheduler", default=None, help="Dask scheduler for the hash table")
     ap.add_argument("--seed", type=int, default=None,

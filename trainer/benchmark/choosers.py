@@ -1,6 +1,8 @@
 """The benchmark's trained methods as multi-view choosers, and the test episodes.
 
-In an episode the state is the union of the views taken so far. The pose-only methods
+In an episode the state is the union of the views taken so far. "farthest view" takes
+the view whose direction is farthest from all views taken (a geometric baseline that
+needs no training). The pose-only methods
 condition on the last view taken (the lookup: mean training reward of (last bucket,
 action)); the feature policy sees the union's features (its Betti numbers computed on
 the fly, normals from each view's own camera) with the last view as its pose; the paper
@@ -33,6 +35,7 @@ from trainer.benchmark.features import action_directions, cloud_features, direct
 from trainer.benchmark.methods import BestFixedMethod, FeaturePolicy, LookupMethod, StateObservation
 from trainer.benchmark.paper import PaperNetwork
 from trainer.errors import DataError
+from trainer.policy.geometry import angle_matrix_deg
 
 if TYPE_CHECKING:
     from trainer.benchmark.run import BenchConfig
@@ -53,6 +56,20 @@ class TableChooser:
         if self.table.ndim == 1:
             return self.table
         return np.asarray(self.table[state.taken[-1]])
+
+
+class FarthestChooser:
+    """The view farthest from every view taken (largest smallest angle between viewing
+    directions): spreads the views over the sphere, sees nothing of the clouds."""
+
+    privileged = False
+
+    def __init__(self, name: str, grid: ActionGrid) -> None:
+        self.name = name
+        self.angles = angle_matrix_deg(grid)
+
+    def scores(self, state: EpisodeState) -> NDArray[np.float64]:
+        return np.asarray(self.angles[list(state.taken)].min(axis=0))
 
 
 class FeaturePolicyChooser:
@@ -118,6 +135,7 @@ def run_test_episodes(
         RandomChooser(cfg.seed, name="random"),
         TableChooser(BEST_FIXED, best_fixed.marginal),
         TableChooser(LOOKUP, lookup.table),
+        FarthestChooser("farthest view", grid),
         PaperChooser(PAPER, paper, grid),
         FeaturePolicyChooser(DEFAULT, policy, objects, grid),
         NewSurfaceChooser(eps, name=NEW_SURFACE),
