@@ -152,7 +152,12 @@ def main(argv: list[str] | None = None) -> int:
     size = SIZES[args.size]
     out: Path = args.out.resolve()
     rec, store, db, logs = out / "recordings", out / "viewstore", out / "betti.sqlite", out / "logs"
-    objects = args.objects.split(",") if args.objects else catalogue_selection(size)
+    if args.objects:
+        objects = [o for o in args.objects.split(",") if o]
+    elif args.model is not None and args.mesh:
+        objects = []  # a given model on the user's meshes only
+    else:
+        objects = catalogue_selection(size)
     grid = ["--yaw-buckets", str(size.n_yaw), "--pitch-buckets", str(size.n_pitch)]
     print(f"nbv_bench: size {size.name}: {len(objects)} objects, {size.n_yaw} x {size.n_pitch} "
           f"grid, {size.poses} poses each; {describe_machine()}", flush=True)
@@ -190,8 +195,9 @@ def main(argv: list[str] | None = None) -> int:
     from trainer.benchmark.report import summary_lines
     from trainer.benchmark.run import BenchConfig, run
 
-    evaluated = (tuple(objects) + tuple(p.stem for p in args.mesh)
-                 if args.model and (args.objects or args.mesh) else None)
+    # the objects of this run only (not whatever else an earlier run left under -o)
+    selected = tuple(objects) + tuple(p.stem for p in args.mesh)
+    evaluated = selected if args.model is None or args.objects or args.mesh else None
     cfg = BenchConfig(
         recordings=(rec,), store_dir=store, db=db,
         out_dir=out / ("report" if args.model is None else "model-report"),

@@ -13,15 +13,18 @@ import pytest
 from trainer.actions import ActionGrid
 from trainer.benchmark.data import BenchObject, view_features
 from trainer.benchmark.features import action_directions
+from trainer.benchmark.methods import FeaturePolicy
 from trainer.benchmark.paper import PaperSettings
 from trainer.benchmark.run import (
     DEFAULT,
     LOOKUP,
     BenchConfig,
+    BenchResult,
     ModelBundle,
     evaluate_bundle,
     run_on_objects,
 )
+from trainer.errors import DataError
 from trainer.policy.checkpoint import Checkpoint
 from trainer.tables import ObjectTable
 
@@ -67,10 +70,17 @@ def _cfg(out: Path) -> BenchConfig:
                        n_boot=50, episodes_per_object=1, k_views=2, auc_views=2, progress=False)
 
 
-def test_protocol_keeps_test_families_out_of_training(objects: dict[str, BenchObject],
-                                                       tmp_path: Path) -> None:
-    cfg = _cfg(tmp_path)
-    res = run_on_objects(objects, cfg)
+@pytest.fixture(scope="module")
+def run_dir(objects: dict[str, BenchObject], tmp_path_factory: pytest.TempPathFactory
+            ) -> tuple[Path, BenchResult]:
+    out = tmp_path_factory.mktemp("bench")
+    return out, run_on_objects(objects, _cfg(out))
+
+
+def test_protocol_keeps_test_families_out_of_training(run_dir: tuple[Path, BenchResult]
+                                                       ) -> None:
+    out, res = run_dir
+    cfg = _cfg(out)
     test = {"k1", "f1"}
     assert set(res.split.test_objects) == test
     assert set(res.test.objects) == test
@@ -99,11 +109,39 @@ def test_protocol_keeps_test_families_out_of_training(objects: dict[str, BenchOb
     assert res.test.method(LOOKUP).vs_reference is not None
 
 
-def test_saved_bundle_evaluates_without_retraining(objects: dict[str, BenchObject],
-                                                   tmp_path: Path) -> None:
-    cfg = _cfg(tmp_path)
-    run_on_objects(objects, cfg)
+def test_saved_bundle_evaluates_without_retraining(
+        objects: dict[str, BenchObject], run_dir: tuple[Path, BenchResult],
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    out, res = run_dir
+    cfg = _cfg(out)
     bundle = ModelBundle.load(cfg.out_dir / "models" / "bundle.pkl")
+
+    def no_training(*args: object, **kwargs: object) -> None:
+        raise AssertionError("evaluating a saved model must not train")
+
+    monkeypatch.setattr("trainer.benchmark.paper.train", no_training)
+    monkeypatch.setattr(FeaturePolicy, "fit", no_training)
     table, episodes = evaluate_bundle(bundle, objects, ["k1"], cfg, "given")
     assert table.objects == ("k1",)
     assert episodes is not None
+    # the same model on the same states gives the same single-step choices
+    assert table.method(DEFAULT).chosen == tuple(
+        c for c, key in zip(res.test.method(DEFAULT).chosen, _keys(res, objects), strict=True)
+        if key[0] == "k1")
+
+
+def _keys(res: BenchResult, objects: dict[str, BenchObject]) -> list[tuple[str, int]]:
+    from trainer.benchmark.run import _states
+
+    return _states(objects, res.split.test_objects, 0.15).keys()
+
+
+def test_a_rewritten_paper_checkpoint_is_refused(run_dir: tuple[Path, BenchResult],
+                                                 tmp_path: Path) -> None:
+    out, _ = run_dir
+    bundle = ModelBundle.load(out / "report" / "models")
+    copy = tmp_path / "paper.pt"
+    copy.write_bytes(bundle.paper_checkpoint.read_bytes() + b"x")
+    bundle.paper_checkpoint = copy
+    with pytest.raises(DataError, match="not the paper network"):
+        _ = bundle.paper

@@ -41,6 +41,8 @@ if TYPE_CHECKING:
     from trainer.benchmark.run import BenchConfig
 
 GT_SAMPLES = 20_000
+RANDOM_REPEATS = 4
+NEW_SURFACE_SAMPLES = 1000  # as the single-step new-surface baseline
 
 
 class TableChooser:
@@ -125,7 +127,7 @@ def episode_objects(objects: Mapping[str, BenchObject], names: Sequence[str], gr
 def run_test_episodes(
     objects: Mapping[str, BenchObject], names: Sequence[str], grid: ActionGrid,
     cfg: BenchConfig, *, policy: FeaturePolicy, paper: PaperNetwork, lookup: LookupMethod,
-    best_fixed: BestFixedMethod,
+    best_fixed: BestFixedMethod, radii_m: tuple[float, ...],
 ) -> EpisodeResults:
     from trainer.benchmark.run import BEST_FIXED, DEFAULT, LOOKUP, NEW_SURFACE, PAPER
 
@@ -138,9 +140,10 @@ def run_test_episodes(
         FarthestChooser("farthest view", grid),
         PaperChooser(PAPER, paper, grid),
         FeaturePolicyChooser(DEFAULT, policy, objects, grid),
-        NewSurfaceChooser(eps, name=NEW_SURFACE),
+        NewSurfaceChooser(eps, sample_points=NEW_SURFACE_SAMPLES, seed=cfg.seed,
+                          name=NEW_SURFACE),
         CoverageOracle(eps, name="coverage oracle (privileged)"),
     ]
     ecfg = EpisodeConfig(n_episodes_per_object=cfg.episodes_per_object, k_views=cfg.k_views,
-                         seed=cfg.seed, random_repeats=4)
+                         seed=cfg.seed, random_repeats=RANDOM_REPEATS, radii_m=radii_m)
     return run_episodes(eps, choosers, ecfg, progress=cfg.progress)

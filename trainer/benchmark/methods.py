@@ -248,7 +248,7 @@ class FeaturePolicy:
         model = HistGradientBoostingRegressor(
             max_iter=self.max_iter, learning_rate=self.learning_rate,
             max_leaf_nodes=self.max_leaf_nodes, l2_regularization=self.l2,
-            random_state=self.seed)
+            early_stopping=False, random_state=self.seed)
         model.fit(x[keep], target.reshape(-1)[keep], sample_weight=weight)
         self.model = model
         return self

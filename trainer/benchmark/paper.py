@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,6 +32,22 @@ class PaperSettings:
     seed: int = 0
 
 
+def tables_fingerprint(tables: Mapping[str, ObjectTable]) -> str:
+    """SHA-256 of the tables' contents (names, radii, Betti numbers, valid buckets)."""
+    h = hashlib.sha256()
+    for name in sorted(tables):
+        t = tables[name]
+        h.update(name.encode())
+        h.update(repr(t.radii_m).encode())
+        h.update(np.ascontiguousarray(t.betti, dtype=np.int32).tobytes())
+        h.update(np.ascontiguousarray(t.valid, dtype=np.bool_).tobytes())
+    return h.hexdigest()
+
+
+def file_sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
 class PaperNetwork:
     """The paper network, trained (or reloaded) at ``path``."""
 
@@ -43,24 +60,30 @@ class PaperNetwork:
         self._net: torch.nn.Module | None = None
 
     def fit(self, tables: Mapping[str, ObjectTable], settings: PaperSettings,
-            alpha: float, view_voxel_m: float | None = None) -> PaperNetwork:
-        """Train on ``tables`` (or reload an identical finished run at ``path``);
-        ``view_voxel_m``: the views' voxel filter, kept for ``nbv-train predict``."""
+            alpha: float, *, db: Path, view_voxel_m: float | None = None) -> PaperNetwork:
+        """Train on ``tables`` (or reload a finished run at ``path`` with the same
+        configuration and table contents: the fingerprint beside it, ``path.tables``);
+        ``db``: the hash table they come from (kept in the checkpoint for ``nbv-train
+        eval``); ``view_voxel_m``: the views' voxel filter, kept for ``nbv-train predict``."""
+        fingerprint = tables_fingerprint(tables)
+        stamp = self.path.with_name(self.path.name + ".tables")
         cfg = TrainConfig(
-            db=self.path.with_suffix(".tables"), out=self.path, mode="paper", alpha=alpha,
+            db=db, out=self.path, mode="paper", alpha=alpha,
             objects=tuple(sorted(tables)), cycles=settings.cycles,
             train_batches=settings.train_batches, test_batches=settings.test_batches,
             batch_size=settings.batch_size, seed=settings.seed, show_progress=False,
             split=SplitConfig(heldout_view_fraction=0.1, seed=settings.seed), overwrite=True,
         )
         cfg = adopt_table_grid(cfg, tables)
-        if self.path.exists():
+        if self.path.exists() and stamp.is_file() and stamp.read_text() == fingerprint:
             old = Checkpoint.load(self.path)
             if (not old.config.differences(cfg) and old.cycles_done == cfg.cycles
                     and old.training_objects == tuple(sorted(tables))):
                 return self._load(old)
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        stamp.unlink(missing_ok=True)
         train(cfg, tables, view_voxel_m=view_voxel_m)
+        stamp.write_text(fingerprint)
         return self._load(Checkpoint.load(self.path))
 
     @classmethod

@@ -10,6 +10,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from trainer.benchmark.choosers import GT_SAMPLES, RANDOM_REPEATS
+from trainer.benchmark.coverage import DEFAULT_TOLERANCE_M
 from trainer.benchmark.episodes import EpisodeResults
 from trainer.benchmark.single import ScoreTable
 from trainer.benchmark.split import DEV_FOLDS, SPLIT_VERSION, TEST_FAMILIES
@@ -120,7 +122,9 @@ def _plots(result: BenchResult, ep_rows: list[dict[str, Any]], out: Path) -> lis
 
     g = result.grid
     fig, axes = plt.subplots(1, 2, figsize=(8, 3.2))
-    for ax, name in zip(axes, ("policy (default)", "lookup (bucket, action)"), strict=True):
+    from trainer.benchmark.run import DEFAULT, LOOKUP
+
+    for ax, name in zip(axes, (DEFAULT, LOOKUP), strict=True):
         counts = np.bincount(np.asarray(t.method(name).chosen), minlength=g.n_actions)
         ax.imshow(counts.reshape(g.n_yaw, g.n_pitch).T, origin="lower", aspect="auto")
         ax.set_title(f"{name}: chosen buckets", fontsize=8)
@@ -163,9 +167,12 @@ def write_report(result: BenchResult, cfg: BenchConfig) -> Path:
         f"({len(s.test_objects)} objects here: {', '.join(s.test_objects)}); development "
         f"families by fold {[list(f) for f in DEV_FOLDS]} ({len(s.dev_objects)} objects, "
         f"{len(s.folds)} folds). Grid {result.grid.n_yaw} x {result.grid.n_pitch}; "
-        f"alpha {cfg.alpha}. The model tested was trained on {len(result.training_objects)} "
-        "development objects; no test-family object reached training (checked on the "
-        "written models).", "",
+        f"alpha {cfg.alpha}. "
+        + ("Cross-validation only: nothing was fitted for, or evaluated on, the test families."
+           if result.test is None else
+           f"The models tested were trained on the {len(result.training_objects)} development "
+           "objects; no test-family object reached training (checked on the written "
+           "models)."), "",
         "## Choice of the default policy (validation folds only)", "",
         "| candidate | configuration | pooled validation score | per fold |", "|---|---|---|---|",
     ]
@@ -184,6 +191,9 @@ def write_report(result: BenchResult, cfg: BenchConfig) -> Path:
         lines += ["", f"The paper's angle between the initial view and the NBV: {PAPER_ANGLE}.",
                   ""]
     lines += episodes_markdown(ep_rows, cfg)
+    if result.external is not None:
+        lines += ["## Other objects (outside the split, never trained on)", "",
+                  *score_markdown(result.external), ""]
     lines += [f"![{p}]({p})" for p in plots]
     lines += ["", "Time per stage: " + ", ".join(f"{k} {v:.0f} s"
                                                  for k, v in result.seconds.items())]
@@ -210,10 +220,11 @@ def episodes_markdown(ep_rows: list[dict[str, Any]], cfg: BenchConfig) -> list[s
             "## Test families: multi-view episodes against the ground truth", "",
             f"{cfg.episodes_per_object} episodes per test object from seeded random initial "
             f"views, {cfg.k_views} further views chosen greedily (state: the union so far). "
-            f"Coverage: share of {20000} ground-truth surface samples within 2 mm of a captured "
-            f"point. AUC@{k}: mean coverage after 1..{k} further views. Chamfer: symmetric, "
-            "mean of both directions' nearest distances, halved. Random: 4 runs per start. "
-            "Intervals over objects and episodes.", "",
+            f"Coverage: share of {GT_SAMPLES} ground-truth surface samples within "
+            f"{1000 * DEFAULT_TOLERANCE_M:g} mm of a captured point. AUC@{k}: mean coverage "
+            f"after 1..{k} further views. Chamfer: symmetric, mean of both directions' "
+            f"nearest distances, halved. Random: {RANDOM_REPEATS} runs per start. Intervals "
+            "over objects and episodes.", "",
             f"| method | AUC@{k} | paired difference (default - method) | coverage@{k} | "
             f"Chamfer@{k} (mm) | Betti evaluations |", "|---|---|---|---|---|---|",
         ]

@@ -35,7 +35,7 @@ from trainer.benchmark.methods import (
     Weighting,
     describe,
 )
-from trainer.benchmark.paper import PaperNetwork, PaperSettings
+from trainer.benchmark.paper import PaperNetwork, PaperSettings, file_sha256
 from trainer.benchmark.single import ORACLE, RANDOM, ScoreTable, score_table
 from trainer.benchmark.split import SPLIT_VERSION, BenchmarkSplit, check_disjoint, make_split
 from trainer.errors import ConfigError, DataError
@@ -108,6 +108,9 @@ class BenchConfig:
     def __post_init__(self) -> None:
         if not 0.0 <= self.alpha <= 1.0:
             raise ConfigError(f"alpha must be in [0, 1], got {self.alpha}")
+        for name in ("n_boot", "episodes_per_object", "k_views", "auc_views"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.auc_views > self.k_views:
             raise ConfigError(f"auc_views ({self.auc_views}) > k_views ({self.k_views})")
 
@@ -131,6 +134,7 @@ class BenchResult:
     episodes: object | None  # trainer.benchmark.episodes.EpisodeResults
     seconds: Mapping[str, float]
     training_objects: tuple[str, ...]
+    external: ScoreTable | None = None  # objects outside the split (e.g. --mesh), if any
 
 
 def _states(objects: Mapping[str, BenchObject], names: Sequence[str], alpha: float) -> StateSet:
@@ -213,7 +217,7 @@ def run_on_objects(objects: Mapping[str, BenchObject], cfg: BenchConfig, load_s:
             pol = cand.policy(grid, cfg.seed).fit(tr, objects)
             fold_methods[f"candidate {cand.label}"] = pol.scores(va, objects)
         paper = PaperNetwork(models / f"paper-fold{fold.index}.pt").fit(
-            _tables(objects, fold.train_objects), cfg.paper, cfg.alpha)
+            _tables(objects, fold.train_objects), cfg.paper, cfg.alpha, db=cfg.db)
         fold_methods[PAPER] = paper.scores(va)
         for name, s in fold_methods.items():
             parts.setdefault(name, []).append((idx, s))
@@ -258,10 +262,14 @@ def run_on_objects(objects: Mapping[str, BenchObject], cfg: BenchConfig, load_s:
         check_disjoint(trained, split)
     bundle.save(models / BUNDLE_NAME)
     test, episodes = evaluate_bundle(bundle, objects, split.test_objects, cfg, "test families")
+    external = None
+    if split.external_objects:  # e.g. a lab's own meshes: never trained on
+        external = evaluate_bundle(bundle, objects, split.external_objects, cfg,
+                                   "other objects (not in the split)")[0]
     seconds["test"] = time.perf_counter() - t
 
     result = BenchResult(split, grid, pooled, candidates, best.label, test, episodes,
-                         seconds, train_names)
+                         seconds, train_names, external)
     from trainer.benchmark.report import write_report
 
     write_report(result, cfg)
@@ -283,10 +291,17 @@ class ModelBundle:
     paper_checkpoint: Path
     training_objects: tuple[str, ...]
     alpha: float
+    radii_m: tuple[float, ...]
+    paper_sha256: str
     split_version: int = SPLIT_VERSION
 
     @property
     def paper(self) -> PaperNetwork:
+        if not self.paper_checkpoint.is_file():
+            raise DataError(f"the bundle's paper network {self.paper_checkpoint} is missing")
+        if file_sha256(self.paper_checkpoint) != self.paper_sha256:
+            raise DataError(f"{self.paper_checkpoint} is not the paper network this bundle was "
+                            "saved with (it was rewritten by a later run)")
         return PaperNetwork.load(self.paper_checkpoint)
 
     def save(self, path: Path) -> None:
@@ -317,10 +332,10 @@ def fit_bundle(objects: Mapping[str, BenchObject], train_names: Sequence[str],
     policy = candidate.policy(grid, cfg.seed).fit(train_states, objects)
     paper_path = models / "paper-final.pt"
     PaperNetwork(paper_path).fit(_tables(objects, train_names), cfg.paper, cfg.alpha,
-                                 view_voxel_m)
+                                 db=cfg.db, view_voxel_m=view_voxel_m)
     return ModelBundle(policy, LookupMethod().fit(train_states),
                        BestFixedMethod().fit(train_states), paper_path, tuple(train_names),
-                       cfg.alpha)
+                       cfg.alpha, train_states.radii_m, file_sha256(paper_path))
 
 
 def evaluate_bundle(bundle: ModelBundle, objects: Mapping[str, BenchObject],
@@ -334,6 +349,9 @@ def evaluate_bundle(bundle: ModelBundle, objects: Mapping[str, BenchObject],
                           f"{grid.n_yaw} x {grid.n_pitch}")
     angles = angle_matrix_deg(grid)
     states = _states(objects, names, bundle.alpha)
+    if states.radii_m != bundle.radii_m:
+        raise ConfigError(f"the model was fitted on Betti numbers at radii {bundle.radii_m} m, "
+                          f"the objects' tables have {states.radii_m} m")
     paper = bundle.paper
     methods = {DEFAULT: bundle.policy.scores(states, objects), PAPER: paper.scores(states),
                LOOKUP: bundle.lookup.scores(states), BEST_FIXED: bundle.best_fixed.scores(states),
@@ -347,13 +365,18 @@ def evaluate_bundle(bundle: ModelBundle, objects: Mapping[str, BenchObject],
     if len(with_gt) < len(names):
         log.warning("no ground truth for %s: no multi-view episodes there",
                     sorted(set(names) - set(with_gt)))
+    few = [n for n in with_gt if len(objects[n].views) < cfg.k_views + 1]
+    if few:
+        log.warning("fewer than %d views of %s: no multi-view episodes there",
+                    cfg.k_views + 1, few)
+        with_gt = [n for n in with_gt if n not in few]
     episodes = None
-    if with_gt and cfg.k_views > 0:
+    if with_gt:
         from trainer.benchmark.choosers import run_test_episodes
 
         episodes = run_test_episodes(objects, with_gt, grid, cfg, policy=bundle.policy,
                                      paper=paper, lookup=bundle.lookup,
-                                     best_fixed=bundle.best_fixed)
+                                     best_fixed=bundle.best_fixed, radii_m=bundle.radii_m)
     return table, episodes
 
 

@@ -24,6 +24,7 @@ from trainer.benchmark.stats import (
     ratio_difference_interval,
     ratio_interval,
 )
+from trainer.errors import DataError
 from trainer.policy.dataset import StateSet
 from trainer.policy.metrics import choose, kth_best_reward
 
@@ -110,6 +111,10 @@ def score_table(
                      np.nanmean(ang_all, axis=1), np.nanstd(ang_all, axis=1), ()))
     for name, s in {ORACLE: np.where(states.mask, states.rewards, -np.inf), **scores}.items():
         pick = choose(s, states.mask)
+        if not states.mask[rows, pick].all():
+            bad = int(np.flatnonzero(~states.mask[rows, pick])[0])
+            raise DataError(f"{name}: no usable score for any allowed action of state {bad} "
+                            f"({states.keys()[bad]})")
         got = r[rows, pick]
         gains[name] = got - q
         ang = angles_deg[states.action, pick]
@@ -122,10 +127,11 @@ def score_table(
         vs = None if name == reference else ratio_difference_interval(
             ref_gain, gains[name], den, w)
         if name == RANDOM:
+            # law of total variance over the states (population variance, as for the others)
             a_mean, a_sd = float(np.mean(ang)), float(np.sqrt(np.mean(ang_sd**2 + ang**2)
                                                                - np.mean(ang) ** 2))
         else:
-            a_mean, a_sd = float(np.mean(ang)), float(np.std(ang, ddof=1)) if ang.size > 1 else 0.0
+            a_mean, a_sd = float(np.mean(ang)), float(np.std(ang))
         methods.append(MethodScore(
             method=name, privileged=name in privileged, n_states=states.n_states,
             n_objects=len(set(obj_names)), score=ratio_interval(gains[name], den, w),
