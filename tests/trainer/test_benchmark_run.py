@@ -82,6 +82,7 @@ def test_protocol_keeps_test_families_out_of_training(run_dir: tuple[Path, Bench
     out, res = run_dir
     cfg = _cfg(out)
     test = {"k1", "f1"}
+    assert res.test is not None
     assert set(res.split.test_objects) == test
     assert set(res.test.objects) == test
     assert not set(res.training_objects) & test
@@ -125,6 +126,7 @@ def test_saved_bundle_evaluates_without_retraining(
     assert table.objects == ("k1",)
     assert episodes is not None
     # the same model on the same states gives the same single-step choices
+    assert res.test is not None
     assert table.method(DEFAULT).chosen == tuple(
         c for c, key in zip(res.test.method(DEFAULT).chosen, _keys(res, objects), strict=True)
         if key[0] == "k1")
