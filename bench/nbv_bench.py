@@ -159,6 +159,13 @@ def main(argv: list[str] | None = None) -> int:
     else:
         objects = catalogue_selection(size)
     grid = ["--yaw-buckets", str(size.n_yaw), "--pitch-buckets", str(size.n_pitch)]
+    stamp = out / "nbv-bench-size"
+    if stamp.is_file() and stamp.read_text().strip() != size.name:
+        raise SystemExit(f"nbv_bench: {out} holds a run of size {stamp.read_text().strip()!r}, "
+                         f"not {size.name!r}: give another -o (its hash table and view store "
+                         "are on that size's grid)")
+    out.mkdir(parents=True, exist_ok=True)
+    stamp.write_text(size.name + "\n")
     print(f"nbv_bench: size {size.name}: {len(objects)} objects, {size.n_yaw} x {size.n_pitch} "
           f"grid, {size.poses} poses each; {describe_machine()}", flush=True)
     t0 = time.perf_counter()

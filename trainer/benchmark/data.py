@@ -30,7 +30,6 @@ from trainer.tables import ObjectTable
 log = logging.getLogger(__name__)
 
 FAMILY_KEY = "object_family"
-GROUND_TRUTH_ATTACHMENT = "ground_truth_mesh.ply"
 UNKNOWN_FAMILY = "unknown"
 
 
@@ -47,7 +46,7 @@ def read_object_infos(roots: Sequence[Path], objects: Sequence[str] | None = Non
                       ) -> dict[str, ObjectInfo]:
     """Family and ground truth of every object recorded under ``roots`` (the first
     readable session of each object)."""
-    from recordings.meshio import read_ply_mesh
+    from recordings.meshio import read_ground_truth
     from recordings.reader import find_sessions, open_session
 
     out: dict[str, ObjectInfo] = {}
@@ -58,8 +57,7 @@ def read_object_infos(roots: Sequence[Path], objects: Sequence[str] | None = Non
                 continue
             reader = open_session(ref.session_dir)
             family = reader.meta.extra.get(FAMILY_KEY, UNKNOWN_FAMILY)
-            blob = reader.attachments().get(GROUND_TRUTH_ATTACHMENT)
-            mesh = read_ply_mesh(blob) if blob is not None else None
+            mesh = read_ground_truth(reader.attachments())
             out[name] = ObjectInfo(name, family, mesh)
     return out
 
@@ -70,7 +68,7 @@ class ObjectViewFeatures:
 
     normals: Mapping[int, NDArray[np.float32]]
     cloud: Mapping[int, CloudFeatures]
-    directional: Mapping[int, NDArray[np.float64]]  # action -> (A, 3)
+    directional: Mapping[int, NDArray[np.float64]]  # action -> (A, len(DIRECTIONAL_NAMES))
 
 
 @dataclass(frozen=True)
@@ -121,6 +119,10 @@ def load_objects(
     for name in names:
         v = store.views(name)
         table = tables[name]
+        if table.grid is not None and table.grid != v.grid:
+            raise DataError(f"{name}: the hash table's grid ({table.grid.n_yaw} x "
+                            f"{table.grid.n_pitch}) is not the view store's ({v.grid.n_yaw} x "
+                            f"{v.grid.n_pitch}): rebuild one of them on the same grid")
         grid = table.grid or v.grid
         cams = {a: camera_direction(grid, info[0].yaw_ticks, info[0].pitch_ticks)
                 for a, info in v.info.items() if a in v.clouds}

@@ -40,9 +40,10 @@ def camera_direction(grid: ActionGrid, yaw_ticks: float,
 
 
 def action_directions(grid: ActionGrid) -> NDArray[np.float64]:
-    """(A, 3) camera directions of the bucket centres."""
-    return np.stack([camera_direction(grid, *grid.centre_ticks(a))
-                     for a in range(grid.n_actions)])
+    """(A, 3) camera directions of the bucket centres (minus their optical axes)."""
+    from trainer.policy.geometry import view_directions
+
+    return np.asarray(-view_directions(grid))
 
 
 def view_normals(cloud: NDArray[np.floating],

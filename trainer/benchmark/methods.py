@@ -154,7 +154,7 @@ class StateObservation:
 
     last_action: int
     cloud: CloudFeatures
-    directional: NDArray[np.float64]  # (A, 3)
+    directional: NDArray[np.float64]  # (A, len(DIRECTIONAL_NAMES))
 
 
 def pair_rows(

@@ -1,0 +1,58 @@
+"""Sign conventions and known answers of the policy's view features."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from trainer.actions import ActionGrid
+from trainer.benchmark.features import (
+    DIRECTIONAL_NAMES,
+    action_directions,
+    camera_direction,
+    directional_features,
+    projected_area_m2,
+    view_normals,
+)
+
+
+def _patch(n: int = 40, size_m: float = 0.04) -> np.ndarray:
+    """A flat square patch in the plane z = 0.01 (object frame), facing +z."""
+    u = np.linspace(-size_m / 2, size_m / 2, n)
+    x, y = np.meshgrid(u, u)
+    return np.stack([x.ravel(), y.ravel(), np.full(x.size, 0.01)], axis=1)
+
+
+def test_camera_direction_points_from_the_object_to_the_camera() -> None:
+    grid = ActionGrid(4, 2)
+    for a in range(grid.n_actions):
+        d = camera_direction(grid, *grid.centre_ticks(a))
+        cam = grid.rig.object_from_camera(*grid.centre_ticks(a))[:3, 3]  # camera centre
+        assert d @ (cam / np.linalg.norm(cam)) > 0.99
+    np.testing.assert_allclose(np.linalg.norm(action_directions(grid), axis=1), 1.0)
+
+
+def test_normals_face_their_camera_and_a_head_on_patch_is_all_facing() -> None:
+    pts = _patch()
+    up = np.array([0.0, 0.0, 1.0])
+    n = view_normals(pts, up)
+    assert np.all(n @ up > 0.99)
+    dirs = np.stack([up, -up, np.array([1.0, 0.0, 0.0])])
+    f = directional_features(pts, n, dirs)
+    assert f.shape == (3, len(DIRECTIONAL_NAMES))
+    col = {name: i for i, name in enumerate(DIRECTIONAL_NAMES)}
+    assert f[0, col["facing_share"]] == pytest.approx(1.0)
+    assert f[1, col["facing_share"]] == pytest.approx(0.0)
+    assert f[2, col["facing_share"]] == pytest.approx(0.0)  # seen edge-on
+    assert f[0, col["side_share"]] == pytest.approx(1.0)  # the patch is on the +z side
+    assert f[1, col["side_share"]] == pytest.approx(0.0)
+    # seen along z the patch covers its own area; edge-on almost nothing
+    assert f[0, col["projected_cm2"]] == pytest.approx(16.0, rel=0.25)
+    assert f[2, col["projected_cm2"]] < 0.25 * f[0, col["projected_cm2"]]
+
+
+def test_projected_area_of_a_square() -> None:
+    pts = _patch(200, 0.04)
+    assert projected_area_m2(pts, np.array([0.0, 0.0, 1.0]), 0.002) == pytest.approx(
+        0.04 * 0.04, rel=0.15)
+    assert projected_area_m2(pts[:0], np.array([0.0, 0.0, 1.0])) == 0.0
