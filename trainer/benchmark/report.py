@@ -151,14 +151,19 @@ def _jsonable(v: Any) -> Any:
     return v
 
 
+def _episode_rows(episodes: object | None, cfg: BenchConfig) -> list[dict[str, Any]]:
+    """:func:`episode_summary` against the default policy (none without episodes)."""
+    from trainer.benchmark.run import DEFAULT
+
+    if not isinstance(episodes, EpisodeResults):
+        return []
+    return episode_summary(episodes, cfg.auc_views, DEFAULT, cfg.n_boot, cfg.seed)
+
+
 def write_report(result: BenchResult, cfg: BenchConfig) -> Path:
     out = cfg.out_dir
     out.mkdir(parents=True, exist_ok=True)
-    from trainer.benchmark.run import DEFAULT
-
-    ep = result.episodes
-    ep_rows = (episode_summary(ep, cfg.auc_views, DEFAULT, cfg.n_boot, cfg.seed)
-               if isinstance(ep, EpisodeResults) else [])
+    ep_rows = _episode_rows(result.episodes, cfg)
     plots = _plots(result, ep_rows, out) if ep_rows and result.test is not None else []
     s = result.split
     lines = [
@@ -240,13 +245,9 @@ def episodes_markdown(ep_rows: list[dict[str, Any]], cfg: BenchConfig) -> list[s
 
 def write_model_report(ev: ModelEvaluation, cfg: BenchConfig) -> Path:
     """The report of a given model on given objects."""
-    from trainer.benchmark.run import DEFAULT
-
     out = cfg.out_dir
     out.mkdir(parents=True, exist_ok=True)
-    ep = ev.episodes
-    ep_rows = (episode_summary(ep, cfg.auc_views, DEFAULT, cfg.n_boot, cfg.seed)
-               if isinstance(ep, EpisodeResults) else [])
+    ep_rows = _episode_rows(ev.episodes, cfg)
     lines = ["# NBV benchmark: a given model on given objects", "",
              f"Model {ev.bundle}, trained on {len(ev.training_objects)} objects."]
     if ev.leaked:
