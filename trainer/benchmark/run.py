@@ -265,7 +265,7 @@ def run_on_objects(objects: Mapping[str, BenchObject], cfg: BenchConfig, load_s:
     external = None
     if split.external_objects:  # e.g. a lab's own meshes: never trained on
         external = evaluate_bundle(bundle, objects, split.external_objects, cfg,
-                                   "other objects (not in the split)")[0]
+                                   "other objects (not in the split)", episodes=False)[0]
     seconds["test"] = time.perf_counter() - t
 
     result = BenchResult(split, grid, pooled, candidates, best.label, test, episodes,
@@ -274,7 +274,6 @@ def run_on_objects(objects: Mapping[str, BenchObject], cfg: BenchConfig, load_s:
 
     write_report(result, cfg)
     return result
-
 
 
 BUNDLE_NAME = "bundle.pkl"
@@ -339,9 +338,10 @@ def fit_bundle(objects: Mapping[str, BenchObject], train_names: Sequence[str],
 
 
 def evaluate_bundle(bundle: ModelBundle, objects: Mapping[str, BenchObject],
-                    names: Sequence[str], cfg: BenchConfig, label: str
-                    ) -> tuple[ScoreTable, object | None]:
-    """Single-step table and multi-view episodes of a fitted bundle on ``names``."""
+                    names: Sequence[str], cfg: BenchConfig, label: str, *,
+                    episodes: bool = True) -> tuple[ScoreTable, object | None]:
+    """Single-step table and (unless ``episodes`` is False) multi-view episodes of a
+    fitted bundle on ``names``."""
     grid = _grid(objects)
     if bundle.policy.grid != grid:
         raise ConfigError(f"the model was fitted on a {bundle.policy.grid.n_yaw} x "
@@ -361,6 +361,8 @@ def evaluate_bundle(bundle: ModelBundle, objects: Mapping[str, BenchObject],
     families = {n: objects[n].family for n in names}
     table = score_table(label, states, methods, families, angles, reference=DEFAULT,
                         privileged=[NEW_SURFACE, ORACLE], n_boot=cfg.n_boot, seed=cfg.seed)
+    if not episodes:
+        return table, None
     with_gt = [n for n in names if objects[n].mesh is not None]
     if len(with_gt) < len(names):
         log.warning("no ground truth for %s: no multi-view episodes there",
@@ -370,14 +372,14 @@ def evaluate_bundle(bundle: ModelBundle, objects: Mapping[str, BenchObject],
         log.warning("fewer than %d views of %s: no multi-view episodes there",
                     cfg.k_views + 1, few)
         with_gt = [n for n in with_gt if n not in few]
-    episodes = None
+    results = None
     if with_gt:
         from trainer.benchmark.choosers import run_test_episodes
 
-        episodes = run_test_episodes(objects, with_gt, grid, cfg, policy=bundle.policy,
+        results = run_test_episodes(objects, with_gt, grid, cfg, policy=bundle.policy,
                                      paper=paper, lookup=bundle.lookup,
                                      best_fixed=bundle.best_fixed, radii_m=bundle.radii_m)
-    return table, episodes
+    return table, results
 
 
 @dataclass(frozen=True)
