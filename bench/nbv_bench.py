@@ -208,7 +208,7 @@ def main(argv: list[str] | None = None) -> int:
     cfg = BenchConfig(
         recordings=(rec,), store_dir=store, db=db,
         out_dir=out / ("report" if args.model is None else "model-report"),
-        cv_only=args.cv_only, objects=evaluated,
+        cv_only=args.cv_only, objects=evaluated, feature_cache_dir=out / "features",
         paper=replace(PaperSettings(), cycles=size.paper_cycles,
                       train_batches=size.paper_train_batches),
         n_boot=size.n_boot, episodes_per_object=size.episodes_per_object,

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -56,3 +58,24 @@ def test_projected_area_of_a_square() -> None:
     assert projected_area_m2(pts, np.array([0.0, 0.0, 1.0]), 0.002) == pytest.approx(
         0.04 * 0.04, rel=0.15)
     assert projected_area_m2(pts[:0], np.array([0.0, 0.0, 1.0])) == 0.0
+
+
+def test_feature_cache_reuses_only_the_same_key(tmp_path: Path) -> None:
+    from trainer.benchmark.data import ObjectViewFeatures, _cached_features
+
+    calls: list[int] = []
+
+    def make() -> ObjectViewFeatures:
+        calls.append(1)
+        return ObjectViewFeatures({0: np.zeros((1, 3), np.float32)}, {}, {})
+
+    first = _cached_features(tmp_path, "obj", "k1", make)
+    again = _cached_features(tmp_path, "obj", "k1", make)
+    assert len(calls) == 1 and np.array_equal(first.normals[0], again.normals[0])
+    _cached_features(tmp_path, "obj", "k2", make)
+    assert len(calls) == 2
+    assert [p.name for p in tmp_path.glob("obj.*.pkl")] == ["obj.k2.pkl"]
+    (tmp_path / "obj.k2.pkl").write_bytes(b"truncated")
+    _cached_features(tmp_path, "obj", "k2", make)  # unreadable: recomputed, not an error
+    assert len(calls) == 3
+    assert _cached_features(None, "obj", "k2", make) is not None and len(calls) == 4

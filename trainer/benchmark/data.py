@@ -7,8 +7,11 @@ the session metadata and attachments, see ``recordings/FORMAT.md``), the TUR vie
 
 from __future__ import annotations
 
+import functools
+import hashlib
 import logging
-from collections.abc import Mapping, Sequence
+import pickle
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -100,11 +103,50 @@ def view_features(views: Mapping[int, NDArray[np.float32]],
     return ObjectViewFeatures(normals, cloud, directional)
 
 
+#: Part of the feature cache's key: bump when :mod:`trainer.benchmark.features` changes.
+FEATURES_VERSION = 1
+
+
+def _features_key(content_key: str, table: ObjectTable, grid: ActionGrid) -> str:
+    h = hashlib.sha256(f"v{FEATURES_VERSION}|{content_key}|{grid.n_yaw}x{grid.n_pitch}|"
+                       f"{grid.rig.to_json()}|{table.radii_m}".encode())
+    h.update(np.ascontiguousarray(table.betti, dtype=np.int32).tobytes())
+    return h.hexdigest()[:16]
+
+
+def _cached_features(cache_dir: Path | None, name: str, key: str,
+                     make: Callable[[], ObjectViewFeatures]) -> ObjectViewFeatures:
+    """``make()``, or its result saved earlier under ``cache_dir`` for the same key."""
+    if cache_dir is None:
+        return make()
+    path = cache_dir / f"{name}.{key}.pkl"
+    if path.is_file():
+        try:
+            with path.open("rb") as fh:
+                feats = pickle.load(fh)  # written below by this function
+            if isinstance(feats, ObjectViewFeatures):
+                return feats
+        except (OSError, pickle.UnpicklingError, EOFError, AttributeError) as exc:
+            log.warning("ignoring unreadable feature cache %s: %s", path, exc)
+    feats = make()
+    cache_dir.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    with tmp.open("wb") as fh:
+        pickle.dump(feats, fh)
+    tmp.replace(path)
+    for old in cache_dir.glob(f"{name}.*.pkl"):  # keep only the current key
+        if old != path:
+            old.unlink(missing_ok=True)
+    return feats
+
+
 def load_objects(
     recordings: Sequence[Path], store_dir: Path, tables: Mapping[str, ObjectTable],
-    objects: Sequence[str] | None = None,
+    objects: Sequence[str] | None = None, *, cache_dir: Path | None = None,
 ) -> dict[str, BenchObject]:
-    """Every object that has a table, views and a recording, with its view features."""
+    """Every object that has a table, views and a recording, with its view features
+    (cached under ``cache_dir`` when given, keyed by the views' content key, the table's
+    Betti numbers, the grid and :data:`FEATURES_VERSION`)."""
     from trainer.viewstore import ViewStore
 
     infos = read_object_infos(recordings, objects)
@@ -128,6 +170,8 @@ def load_objects(
                 for a, info in v.info.items() if a in v.clouds}
         clouds = {a: c for a, c in v.clouds.items() if a in cams}
         info = infos[name]
-        feats = view_features(clouds, cams, table, grid)
+        key = _features_key(store.content_key(name), table, grid)
+        feats = _cached_features(cache_dir, name, key,
+                                 functools.partial(view_features, clouds, cams, table, grid))
         out[name] = BenchObject(name, info.family, table, clouds, cams, info.mesh, feats)
     return out

@@ -103,6 +103,7 @@ class BenchConfig:
     seed: int = 0
     objects: tuple[str, ...] | None = None
     cv_only: bool = False  # stop after the choice on the validation folds (no test figures)
+    feature_cache_dir: Path | None = None  # view features kept here for reruns
     progress: bool = True
 
     def __post_init__(self) -> None:
@@ -179,7 +180,8 @@ def run(cfg: BenchConfig) -> BenchResult:
     """Cross-validate, choose, test and write the report to ``cfg.out_dir``."""
     t0 = time.perf_counter()
     tables = load_tables(cfg.db)
-    objects = load_objects(cfg.recordings, cfg.store_dir, tables, cfg.objects)
+    objects = load_objects(cfg.recordings, cfg.store_dir, tables, cfg.objects,
+                           cache_dir=cfg.feature_cache_dir)
     if not objects:
         raise DataError(f"no object has a table in {cfg.db}, views in {cfg.store_dir} and a "
                         f"recording in {list(map(str, cfg.recordings))}")
@@ -398,7 +400,8 @@ def evaluate_model(cfg: BenchConfig, bundle_path: Path) -> ModelEvaluation:
     of the inputs it was not trained on); write ``report.md`` to ``cfg.out_dir``."""
     bundle = ModelBundle.load(bundle_path)
     tables = load_tables(cfg.db)
-    objects = load_objects(cfg.recordings, cfg.store_dir, tables, cfg.objects)
+    objects = load_objects(cfg.recordings, cfg.store_dir, tables, cfg.objects,
+                           cache_dir=cfg.feature_cache_dir)
     names = tuple(sorted(objects)) if cfg.objects else tuple(
         n for n in sorted(objects) if n not in bundle.training_objects)
     if not names:
