@@ -26,6 +26,7 @@ from __future__ import annotations
 import zlib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Protocol
 
 import numpy as np
@@ -72,6 +73,12 @@ class EpisodeObject:
     def actions(self) -> tuple[int, ...]:
         """The actions with a view, ascending."""
         return tuple(sorted(int(a) for a in self.views))
+
+    @cached_property
+    def geometry(self) -> _ViewGeometry:
+        """Per-view coverage and Chamfer terms against the ground truth (computed once,
+        shared by the runner and the coverage oracle)."""
+        return _ViewGeometry.of(self)
 
 
 @dataclass
@@ -260,7 +267,6 @@ class CoverageOracle:
     def __init__(self, objects: Sequence[EpisodeObject], name: str = "coverage oracle") -> None:
         self._objects = _objects_by_name(objects)
         self._name = name
-        self._geometry: dict[str, _ViewGeometry] = {}
 
     @property
     def name(self) -> str:
@@ -272,9 +278,7 @@ class CoverageOracle:
 
     def scores(self, state: EpisodeState) -> NDArray[np.float64]:
         obj = _lookup(self._objects, state.object_name, self.name)
-        geo = self._geometry.get(obj.name)
-        if geo is None:
-            geo = self._geometry[obj.name] = _ViewGeometry.of(obj)
+        geo = obj.geometry
         base = geo.union_mask(state.taken)
         n = base.size
         out = np.full(state.n_actions, np.nan)
@@ -579,7 +583,7 @@ def run_episodes(
     bar = tqdm(total=n_obj * len(choosers), desc="episodes", unit="run", disable=not progress)
     try:
         for o, obj in enumerate(objects):
-            geo = _ViewGeometry.of(obj)
+            geo = obj.geometry
             for chooser in choosers:
                 n = chooser.name
                 bar.set_postfix_str(f"{obj.name} / {n}", refresh=False)
