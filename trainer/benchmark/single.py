@@ -26,7 +26,7 @@ from trainer.benchmark.stats import (
 )
 from trainer.errors import DataError
 from trainer.policy.dataset import StateSet
-from trainer.policy.metrics import choose, kth_best_reward
+from trainer.policy.metrics import choose, hit_rate, kth_best_reward
 
 RANDOM = "random (expectation)"
 ORACLE = "oracle"
@@ -69,16 +69,12 @@ class ScoreTable:
         raise KeyError(name)
 
 
-def _hits(chosen_r: NDArray[np.float64], rewards: NDArray[np.float64],
-          mask: NDArray[np.bool_], k: int) -> NDArray[np.float64]:
-    return np.asarray(chosen_r >= kth_best_reward(rewards, mask, k) - 1e-9, dtype=np.float64)
-
-
-def _random_hits(rewards: NDArray[np.float64], mask: NDArray[np.bool_], k: int
-                 ) -> NDArray[np.float64]:
+def _random_hit_rate(rewards: NDArray[np.float64], mask: NDArray[np.bool_], k: int) -> float:
+    """Exact expectation of :func:`~trainer.policy.metrics.hit_rate` for a uniformly random
+    allowed action: the mean share of allowed actions at least the k-th best."""
     kth = kth_best_reward(rewards, mask, k)
     good = (np.where(mask, rewards, -np.inf) >= kth[:, None] - 1e-9) & mask
-    return np.asarray(good.sum(axis=1) / mask.sum(axis=1), dtype=np.float64)
+    return float(np.mean(good.sum(axis=1) / mask.sum(axis=1)))
 
 
 def score_table(
@@ -102,12 +98,12 @@ def score_table(
     ang_all = np.where(states.mask, angles_deg[states.action], np.nan)
 
     gains: dict[str, NDArray[np.float64]] = {}
-    rows_out: list[tuple[str, NDArray[np.float64], NDArray[np.float64], NDArray[np.float64],
+    rows_out: list[tuple[str, NDArray[np.float64], float, float,
                          NDArray[np.float64], NDArray[np.float64], tuple[int, ...]]] = []
     # random: exact expectation
     gains[RANDOM] = np.zeros(states.n_states)
-    rows_out.append((RANDOM, q, _random_hits(states.rewards, states.mask, 1),
-                     _random_hits(states.rewards, states.mask, 5),
+    rows_out.append((RANDOM, q, _random_hit_rate(states.rewards, states.mask, 1),
+                     _random_hit_rate(states.rewards, states.mask, 5),
                      np.nanmean(ang_all, axis=1), np.nanstd(ang_all, axis=1), ()))
     for name, s in {ORACLE: np.where(states.mask, states.rewards, -np.inf), **scores}.items():
         pick = choose(s, states.mask)
@@ -118,8 +114,8 @@ def score_table(
         got = r[rows, pick]
         gains[name] = got - q
         ang = angles_deg[states.action, pick]
-        rows_out.append((name, got, _hits(got, states.rewards, states.mask, 1),
-                         _hits(got, states.rewards, states.mask, 5), ang, np.zeros_like(ang),
+        rows_out.append((name, got, hit_rate(pick, states.rewards, states.mask, 1),
+                         hit_rate(pick, states.rewards, states.mask, 5), ang, np.zeros_like(ang),
                          tuple(int(c) for c in pick)))
     ref_gain = gains[reference]
     methods = []
@@ -136,7 +132,7 @@ def score_table(
             method=name, privileged=name in privileged, n_states=states.n_states,
             n_objects=len(set(obj_names)), score=ratio_interval(gains[name], den, w),
             regret=mean_interval(o - got, w), mean_reward=float(got.mean()),
-            top1=float(h1.mean()), top5=float(h5.mean()), angle_mean_deg=a_mean,
+            top1=h1, top5=h5, angle_mean_deg=a_mean,
             angle_std_deg=a_sd, vs_reference=vs, chosen=chosen_t))
     per_family: dict[str, dict[str, Interval]] = {}
     for f, (idx, fw) in fam_w.items():
