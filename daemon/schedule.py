@@ -29,6 +29,7 @@ from __future__ import annotations
 import enum
 import hashlib
 import struct
+from collections.abc import Collection, Iterator
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -37,6 +38,34 @@ from recordings.poses import BucketGrid
 from recordings.rig import RigGeometry
 
 GENERATOR_NAME = "blake2b-counter-v1"
+
+#: Largest planned pose count. A schedule is lazy (a pose is computed from its index), but a
+#: session keeps a set of its completed indices and the recording numbers captures with
+#: uint32 indices; a million poses is already 11 days of the rig at its fastest (~1 s per
+#: pose) and 200x the paper's 5000. A larger count is an input error, not a plan.
+MAX_POSES = 1_000_000
+#: Seeds are 64-bit (the generator's key holds 8 bytes); a larger one would silently alias
+#: a smaller seed's poses.
+MAX_SEED = 2**64 - 1
+
+
+def check_pose_count(poses: object, what: str = "--poses") -> int:
+    """``poses`` as a planned pose count in 1..MAX_POSES, else a ConfigError naming ``what``
+    and the value (the CLI turns it into exit 2)."""
+    if isinstance(poses, bool) or not isinstance(poses, int):
+        raise ConfigError(f"{what} must be an integer number of poses, got {poses!r}")
+    if not 1 <= poses <= MAX_POSES:
+        raise ConfigError(f"{what} = {poses} is outside 1..{MAX_POSES:,}: a schedule of more "
+                          f"than {MAX_POSES:,} poses is not supported (at ~1 s per pose that is "
+                          "already 11 days of capture)")
+    return poses
+
+
+def remaining_indices(planned: int, done: Collection[int]) -> Iterator[int]:
+    """The indices ``0..planned-1`` not in ``done``, in order, lazily (no list of every
+    index is built, whatever ``planned`` is; ``planned`` is checked by check_pose_count)."""
+    check_pose_count(planned)
+    return (i for i in range(planned) if i not in done)
 
 # Independent streams of the counter-based generator.
 _STREAM_YAW = 1
@@ -164,8 +193,11 @@ class PoseSchedule:
     space: PoseSpace = PoseSpace()
 
     def __post_init__(self) -> None:
-        if self.seed < 0:
-            raise ConfigError(f"seed must be >= 0, got {self.seed}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int):
+            raise ConfigError(f"seed must be an integer, got {self.seed!r}")
+        if not 0 <= self.seed <= MAX_SEED:
+            raise ConfigError(f"seed = {self.seed} is outside 0..2**64-1 (a larger seed would "
+                              "repeat a smaller seed's poses)")
 
     @property
     def name(self) -> str:
@@ -178,8 +210,19 @@ class PoseSchedule:
             return uniform_pose(self.seed, index, self.space)
         return stratified_pose(self.seed, index, self.space)
 
+    def iter_poses(self, start: int, stop: int) -> Iterator[Pose]:
+        """Poses ``start..stop-1``, computed one at a time (nothing is materialised)."""
+        if start < 0 or stop < start:
+            raise ValueError(f"pose range {start}..{stop} is empty or negative")
+        return (self.pose(i) for i in range(start, stop))
+
     def poses(self, start: int, stop: int) -> list[Pose]:
-        return [self.pose(i) for i in range(start, stop)]
+        """Poses ``start..stop-1`` as a list (at most MAX_POSES of them: use
+        :meth:`iter_poses` to walk a range lazily)."""
+        if stop - start > MAX_POSES:
+            raise ConfigError(f"{stop - start} poses requested as a list; at most "
+                              f"{MAX_POSES:,} (use iter_poses)")
+        return list(self.iter_poses(start, stop))
 
     def bucket(self, index: int) -> int | None:
         p = self.pose(index)

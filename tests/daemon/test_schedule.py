@@ -142,3 +142,45 @@ def test_invalid_inputs_are_rejected_with_the_value() -> None:
     with pytest.raises(ValueError, match="-3"):
         PoseSchedule(0).pose(-3)
     assert isinstance(PoseSchedule(0).pose(0), Pose)
+
+
+# ------------------------------------------------------------------ huge counts (issue 19.6)
+def test_a_huge_pose_count_is_refused_with_a_message_naming_the_option() -> None:
+    from daemon.schedule import MAX_POSES, check_pose_count
+
+    assert check_pose_count(5000) == 5000 and check_pose_count(MAX_POSES) == MAX_POSES
+    for bad in (1_000_000_000, MAX_POSES + 1, 0, -3):
+        with pytest.raises(ConfigError, match=rf"--poses = {bad} is outside 1\.\.1,000,000"):
+            check_pose_count(bad)
+    with pytest.raises(ConfigError, match="integer"):
+        check_pose_count(2.5)
+    with pytest.raises(ConfigError, match="integer"):
+        check_pose_count(True)
+
+
+def test_remaining_indices_and_iter_poses_are_lazy() -> None:
+    import tracemalloc
+
+    from daemon.schedule import MAX_POSES, remaining_indices
+
+    tracemalloc.start()
+    todo = remaining_indices(MAX_POSES, {0, 1, 5})
+    first = [next(todo) for _ in range(4)]
+    poses = PoseSchedule(3).iter_poses(0, 10**12)  # a range no list could hold
+    head = [next(poses) for _ in range(3)]
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    assert first == [2, 3, 4, 6]
+    assert head == PoseSchedule(3).poses(0, 3)
+    assert peak < 1_000_000  # bytes: nothing proportional to the count was built
+    with pytest.raises(ConfigError, match="--poses"):
+        remaining_indices(10**9, set())
+    with pytest.raises(ConfigError, match="iter_poses"):
+        PoseSchedule(3).poses(0, 10**9)
+
+
+def test_seeds_beyond_64_bits_are_refused_not_aliased() -> None:
+    assert PoseSchedule(2**64 - 1).pose(0) != PoseSchedule(0).pose(0)
+    for bad in (2**64, 2**64 + 5, -1):
+        with pytest.raises(ConfigError, match="seed"):
+            PoseSchedule(bad)
