@@ -1,15 +1,23 @@
 """The daemon's status file: progress, rate, ETA, last error and bucket coverage.
 
-One JSON file per object in the runtime directory (``$RUNTIME_DIRECTORY`` under
-systemd, else ``$XDG_RUNTIME_DIR/nbv-capture``, else ``/tmp/nbv-capture-<uid>``),
+One JSON file per capture session in the runtime directory (``$RUNTIME_DIRECTORY``
+under systemd, else ``$XDG_RUNTIME_DIR/nbv-capture``, else ``/tmp/nbv-capture-<uid>``),
 replaced atomically (write a temporary file in the same directory, then ``rename``),
 so a reader never sees a half-written file. ``nbv-capture status`` reads it.
+
+File names: ``<object>@<key>.status.json`` per session, ``key`` a hash of the session
+directory, so two sessions of one object (another schedule, seed or output root) never
+write the same file. ``<object>.status.json`` (:func:`status_path`) is a symlink to the
+session file of the object's current session: it is taken by a session that writes while
+the link is missing, stale (its process is gone), finished, or already its own, so a
+second live session of the object does not steal it from the first.
 """
 
 from __future__ import annotations
 
 import contextlib
 import enum
+import hashlib
 import json
 import os
 import tempfile
@@ -150,13 +158,70 @@ def status_dirs(environ: dict[str, str] | None = None) -> list[Path]:
     return dirs
 
 
+STATUS_SUFFIX = ".status.json"
+_TERMINAL = frozenset({"done", "stopped", "failed"})
+
+
 def status_path(run_dir: Path, object_name: str) -> Path:
-    return Path(run_dir) / f"{object_name}.status.json"
+    """The object's status path: a symlink to its current session's file (module doc)."""
+    return Path(run_dir) / f"{object_name}{STATUS_SUFFIX}"
 
 
-def write_status(path: Path, snapshot: StatusSnapshot) -> None:
-    """Replace ``path`` atomically with the snapshot (tmp file + rename)."""
+def session_key(session_dir: str | Path) -> str:
+    """12 hex digits identifying a session directory (its absolute, normalised path)."""
+    norm = str(Path(session_dir).absolute())
+    return hashlib.blake2b(norm.encode("utf-8", "surrogateescape"), digest_size=6).hexdigest()
+
+
+def session_status_path(run_dir: Path, object_name: str, session_dir: str | Path) -> Path:
+    """The status file of one session of ``object_name``."""
+    return Path(run_dir) / f"{object_name}@{session_key(session_dir)}{STATUS_SUFFIX}"
+
+
+def write_status(path: Path, snapshot: StatusSnapshot) -> Path:
+    """Store the snapshot in its session's own file next to ``path`` and point ``path``
+    (the object's :func:`status_path`) at it when the object has no other live session.
+
+    ``path`` may also be a session file itself (:func:`session_status_path`), which is then
+    written directly. Returns the file written.
+    """
     path = Path(path)
+    own = session_status_path(path.parent, snapshot.object_name, snapshot.session_dir)
+    if path.name == f"{snapshot.object_name}{STATUS_SUFFIX}":
+        _replace_file(own, snapshot)
+        _claim_link(path, own, snapshot)
+        return own
+    _replace_file(path, snapshot)
+    return path
+
+
+def _claim_link(link: Path, own: Path, snapshot: StatusSnapshot) -> None:
+    """Point the object's link at ``own`` unless another live, unfinished session has it."""
+    if link.is_symlink():
+        target = link.parent / link.readlink()
+        if target.name == own.name:
+            return
+        holder: StatusSnapshot | None = None
+        with contextlib.suppress(OSError, ValueError, KeyError, TypeError):
+            holder = read_status(target)
+        if (holder is not None and holder.session_dir != snapshot.session_dir
+                and pid_alive(holder.pid) and holder.state.value not in _TERMINAL):
+            return  # a second live session of the object keeps to its own file
+    elif link.exists():
+        # A plain file (an older version's layout): keep its content as its session's file.
+        with contextlib.suppress(OSError, ValueError, KeyError, TypeError):
+            old = read_status(link)
+            keep = session_status_path(link.parent, old.object_name, old.session_dir)
+            if keep != own and not keep.exists():
+                link.replace(keep)
+    tmp = link.with_name(f".{link.name}.{os.getpid()}.link")
+    with contextlib.suppress(FileNotFoundError):
+        tmp.unlink()
+    tmp.symlink_to(own.name)
+    tmp.replace(link)
+
+
+def _replace_file(path: Path, snapshot: StatusSnapshot) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
@@ -176,11 +241,17 @@ def read_status(path: Path) -> StatusSnapshot:
     return StatusSnapshot.from_dict(data)
 
 
-def list_status(run_dir: Path) -> list[StatusSnapshot]:
+def list_status(run_dir: Path, object_name: str | None = None) -> list[StatusSnapshot]:
+    """Every session's status in ``run_dir`` (each once: the object links are skipped),
+    optionally only those of ``object_name``; unreadable files are skipped."""
     out = []
-    for p in sorted(Path(run_dir).glob("*.status.json")):
+    for p in sorted(Path(run_dir).glob(f"*{STATUS_SUFFIX}")):
+        if p.is_symlink():
+            continue
         with contextlib.suppress(OSError, ValueError, KeyError, TypeError):
-            out.append(read_status(p))
+            snap = read_status(p)
+            if object_name is None or snap.object_name == object_name:
+                out.append(snap)
     return out
 
 

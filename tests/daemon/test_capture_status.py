@@ -16,6 +16,7 @@ from daemon.status import (
     list_status,
     read_status,
     runtime_dir,
+    session_status_path,
     status_path,
     write_status,
 )
@@ -38,7 +39,10 @@ def test_round_trip_and_atomic_replace(tmp_path: Path) -> None:
     write_status(path, snapshot())
     write_status(path, snapshot(completed=1235))
     assert read_status(path) == snapshot(completed=1235)
-    assert [p.name for p in tmp_path.iterdir()] == ["mug.status.json"]  # no temp files left
+    own = session_status_path(tmp_path, "mug", "/x/mug/uniform-seed0")
+    # the session's own file and the object's link to it; no temp files left
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(["mug.status.json", own.name])
+    assert path.is_symlink() and path.resolve() == own.resolve()
     assert json.loads(path.read_text())["alive"] is True
     assert oct(path.stat().st_mode & 0o777) == "0o644"
     assert list_status(tmp_path) == [snapshot(completed=1235)]
@@ -63,3 +67,48 @@ def test_runtime_dir_follows_systemd_then_xdg() -> None:
     assert runtime_dir({"RUNTIME_DIRECTORY": "/run/nbv-capture"}) == Path("/run/nbv-capture")
     assert runtime_dir({"XDG_RUNTIME_DIR": "/run/user/7"}) == Path("/run/user/7/nbv-capture")
     assert runtime_dir({}).name.startswith("nbv-capture-")
+
+
+def _dead_pid() -> int:
+    proc = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                          capture_output=True, text=True, check=True)
+    return int(proc.stdout)
+
+
+def test_two_sessions_of_one_object_keep_their_own_status(tmp_path: Path) -> None:
+    """Issue 19.9: a second session of the object must not overwrite the first's status."""
+    path = status_path(tmp_path, "mug")
+    a = snapshot(session_dir="/x/mug/uniform-seed0", completed=10)
+    b = snapshot(session_dir="/y/mug/stratified-seed3", completed=77, schedule="stratified")
+    write_status(path, a)
+    write_status(path, b)  # both alive (this pid) and running
+    write_status(path, a.with_(completed=11))
+    assert read_status(session_status_path(tmp_path, "mug", a.session_dir)).completed == 11
+    assert read_status(session_status_path(tmp_path, "mug", b.session_dir)).completed == 77
+    assert read_status(path).session_dir == a.session_dir  # the first live session keeps it
+    listed = list_status(tmp_path, "mug")
+    assert sorted(s.completed for s in listed) == [11, 77]  # each once, the link skipped
+    assert list_status(tmp_path, "cup") == []
+    # the holder finishes: the next write of the other session takes the object's link
+    write_status(path, a.with_(state=DaemonState.DONE))
+    write_status(path, b.with_(completed=78))
+    assert read_status(path).completed == 78
+    assert read_status(session_status_path(tmp_path, "mug", a.session_dir)).state \
+        is DaemonState.DONE
+
+
+def test_a_dead_holder_and_an_old_plain_file_are_taken_over(tmp_path: Path) -> None:
+    path = status_path(tmp_path, "mug")
+    old = snapshot(session_dir="/old/mug/uniform-seed0", pid=_dead_pid(), completed=5)
+    path.write_text(old.to_json())  # the previous layout: one plain file per object
+    new = snapshot(session_dir="/new/mug/uniform-seed1", completed=1)
+    write_status(path, new)
+    assert read_status(path) == new
+    kept = session_status_path(tmp_path, "mug", old.session_dir)
+    assert read_status(kept).completed == 5  # the old session's status is kept, not lost
+    # a running holder whose process is gone is stale: the link moves to a live session
+    write_status(path, new.with_(pid=_dead_pid()))
+    third = snapshot(session_dir="/third/mug/uniform-seed2", completed=9)
+    write_status(path, third)
+    assert read_status(path).session_dir == third.session_dir
+    assert len(list_status(tmp_path)) == 3
