@@ -22,6 +22,13 @@ Fault policy of one view:
 
 A failed view is returned as a :class:`ViewResult` with ``failure`` set (never raised),
 so the caller records it. Only errors of the rig as a whole (connect, settings) raise.
+
+Where a failed move left the axes: a FAILED capture records ticks that were read from the
+encoders, never the goal. A move timeout carries the driver's last poll (read-back ticks
+and the real duration); after any other motor error the rig reads the positions once
+more; when the bus does not answer either, the last positions read before the failure
+(the previous move, or connect) are recorded and the failure reason says so
+(:attr:`ViewResult.read_back_note`).
 """
 
 from __future__ import annotations
@@ -41,6 +48,7 @@ from daemon.camera.errors import CameraStateError, DeviceLostError
 from daemon.errors import CameraError, DaemonError, MotorError
 from daemon.motors.base import MotorBus, MoveResult
 from daemon.motors.config import MotorRigConfig
+from daemon.motors.errors import MoveTimeoutError
 from daemon.schedule import Pose
 from recordings.rig import RigGeometry
 from recordings.types import CameraIntrinsics, Capture, CaptureStatus
@@ -91,10 +99,25 @@ class ViewResult:
     grab_retries: int = 0
     camera_reconnects: int = 0
     aborted: bool = False  # cut short by Rig.abort(): not a fault of the pose
+    #: (yaw, pitch) ticks read from the encoders after a move that raised (``move`` None).
+    read_back: tuple[int, int] | None = None
+    #: How ``read_back`` was obtained when it is not a fresh reading (goes into the reason).
+    read_back_note: str = ""
 
     @property
     def ok(self) -> bool:
         return self.frame is not None and not self.failure
+
+    def recorded_ticks(self) -> tuple[int, int]:
+        """The (yaw, pitch) ticks a record of this view carries: the move's read-back,
+        else the positions read after the failure. Never the goal: a view without either
+        is a programming error (the rig always has a reading after connect)."""
+        if self.move is not None:
+            return self.move.yaw_ticks, self.move.pitch_ticks
+        if self.read_back is not None:
+            return self.read_back
+        raise RigError(f"view of ({self.goal.yaw_ticks}, {self.goal.pitch_ticks}) has no "
+                       "read-back position to record")
 
     def to_capture(self, index: int, object_name: str) -> Capture:
         """The record of this view for the recording (OK or FAILED)."""
@@ -116,19 +139,23 @@ class ViewResult:
                 intrinsics=self.frame.intrinsics,
                 move_started_ns=self.move_started_ns,
             )
+        yaw_ticks, pitch_ticks = self.recorded_ticks()
+        reason = self.failure or "unknown failure"
+        if self.read_back_note:
+            reason = f"{reason} [{self.read_back_note}]"
         return Capture(
             index=index,
             object_name=object_name,
             status=CaptureStatus.FAILED,
             goal_yaw_ticks=self.goal.yaw_ticks,
             goal_pitch_ticks=self.goal.pitch_ticks,
-            yaw_ticks=move.yaw_ticks if move is not None else self.goal.yaw_ticks,
-            pitch_ticks=move.pitch_ticks if move is not None else self.goal.pitch_ticks,
+            yaw_ticks=yaw_ticks,
+            pitch_ticks=pitch_ticks,
             reached_tolerance=move.reached_tolerance if move is not None else False,
-            move_duration_s=move.duration_s if move is not None else 0.0,
+            move_duration_s=move.duration_s if move is not None else self.timing.move_s,
             stamp_ns=time.time_ns(),
             points_m=np.zeros((0, 3), dtype=np.float32),
-            failure_reason=self.failure or "unknown failure",
+            failure_reason=reason,
             move_started_ns=self.move_started_ns,
         )
 
@@ -179,6 +206,8 @@ class Rig:
         self._connected = False
         self._aborting = False
         self.intrinsics: CameraIntrinsics | None = None
+        #: The last (yaw, pitch) read from the encoders (connect, every move).
+        self.last_read_back: tuple[int, int] | None = None
 
     # ---------------------------------------------------------------- lifecycle
     def connect(self) -> CameraIntrinsics:
@@ -190,6 +219,7 @@ class Rig:
             self.bus.connect()
             self._motors_open = True
             self.bus.apply_settings()
+            self.last_read_back = self.bus.read_positions()
         except MotorError as exc:
             raise RigError(f"motor bus: {describe(exc)}") from exc
         self._beat()
@@ -282,7 +312,8 @@ class Rig:
             raise RigError("rig is not connected: call connect() first")
         if self._aborting:
             return ViewResult(goal, None, None, time.time_ns(), ViewTiming(),
-                              failure="aborted before the move", aborted=True)
+                              failure="aborted before the move", aborted=True,
+                              read_back=self.last_read_back)
         move_started_ns = time.time_ns()
         t0 = time.perf_counter()
         try:
@@ -292,11 +323,22 @@ class Rig:
             if self._aborting:
                 return ViewResult(goal, None, None, move_started_ns,
                                   ViewTiming(move_s=time.perf_counter() - t0),
-                                  failure=f"aborted: {reason}", aborted=True)
+                                  failure=f"aborted: {reason}", aborted=True,
+                                  read_back=self.last_read_back,
+                                  read_back_note="aborted mid-move: recorded ticks are the "
+                                                 "last read before the move")
             log.warning("event=move_failed yaw=%d pitch=%d error=%r",
                         goal.yaw_ticks, goal.pitch_ticks, describe(exc))
-            return ViewResult(goal, None, None, move_started_ns,
-                              ViewTiming(move_s=time.perf_counter() - t0), failure=reason)
+            elapsed = ViewTiming(move_s=time.perf_counter() - t0)
+            if isinstance(exc, MoveTimeoutError):
+                # the driver's last poll: where the axes were when it gave up
+                self.last_read_back = (exc.result.yaw_ticks, exc.result.pitch_ticks)
+                return ViewResult(goal, exc.result, None, move_started_ns, elapsed,
+                                  failure=reason)
+            read_back, note = self._read_back_after_failure()
+            return ViewResult(goal, None, None, move_started_ns, elapsed, failure=reason,
+                              read_back=read_back, read_back_note=note)
+        self.last_read_back = (move.yaw_ticks, move.pitch_ticks)
         t1 = time.perf_counter()
         self._beat()
         if self._aborting:
@@ -313,6 +355,20 @@ class Rig:
                           aborted=frame is None and self._aborting)
 
     # ---------------------------------------------------------------- internals
+    def _read_back_after_failure(self) -> tuple[tuple[int, int] | None, str]:
+        """Positions after a move that raised: read once more; if the bus is silent, the
+        last positions read before the failure, with a note saying so."""
+        try:
+            self.last_read_back = self.bus.read_positions()
+            return self.last_read_back, ""
+        except MotorError as exc:
+            log.warning("event=read_back_failed error=%r", describe(exc))
+            if self.last_read_back is None:
+                return None, f"no position could be read back: {describe(exc)}"
+            return self.last_read_back, (
+                "positions not readable after the failure "
+                f"({describe(exc)}); recorded ticks are the last read before it")
+
     def _beat(self) -> None:
         if self._heartbeat is not None:
             self._heartbeat()
