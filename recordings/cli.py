@@ -364,9 +364,7 @@ def recover_cmd(file: Path, output: Path, compression: str) -> None:
     from recordings.recover import recover_file
 
     res = recover_file(file, output, compression=compression)
-    lost = ", ".join("?" if i.index is None else str(i.index) for i in res.lost)
-    click.echo(f"{res.output}: saved {res.saved} capture(s), lost {res.lost_count}"
-               + (f" (indices: {lost})" if res.lost else ""))
+    click.echo(f"{res.output}: saved {res.saved} capture(s), {res.describe_dropped()}")
     for d in res.damage:
         click.echo(f"  source damage: {d.kind.value} at byte {d.offset}: {d.detail}")
 

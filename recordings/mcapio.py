@@ -3,9 +3,21 @@
 This is the one place that parses MCAP framing. It reads the file front to back, one
 record at a time (never more than one record, i.e. one capture's chunk, in memory),
 checks every record's length against the file size before reading it, and stops at the
-first framing damage (a torn record, a file without footer). A damaged chunk in the
-middle (CRC mismatch, undecompressable) is reported and skipped: the records around it
-are self-delimiting. Record bodies are parsed with the ``mcap`` library's record classes.
+first framing damage it cannot step over (a torn record, a file without footer). Record
+bodies are parsed with the ``mcap`` library's record classes.
+
+What is read is verified by default (``validate_crcs=True``): every chunk's CRC of its
+uncompressed records (a flipped byte inside a zstd chunk usually still decompresses,
+and zstd frames carry no checksum of their own), every attachment's CRC, the
+``crc32`` seal of this package's metadata records, the data-section and summary CRCs.
+A damaged record in the middle (CRC mismatch, undecompressable chunk, malformed
+metadata) is reported and skipped: records are self-delimiting. When the framing
+itself is broken (a length runs past the end, an unknown opcode) in a finalized file,
+reading resumes at the next chunk listed in the (CRC-checked) summary's chunk index.
+
+Schemas and channels are taken from any chunk that carries them (this package's
+writer repeats them in every chunk) or, failing that, from the summary section, so a
+damaged first chunk loses only its own capture.
 
 Captures are assembled from the messages in file order: every message of a capture
 carries the capture index as its MCAP sequence number and the capture message comes
@@ -33,6 +45,7 @@ from mcap.records import (
     Attachment,
     Channel,
     Chunk,
+    ChunkIndex,
     DataEnd,
     Footer,
     Header,
@@ -53,6 +66,7 @@ from recordings.metadata import (
     SegmentInfo,
     parse_segment_record,
     parse_session_meta,
+    seal_mismatch,
 )
 from recordings.ros2 import Decoders
 from recordings.schemas import CAPTURE, STATUS_OK, TOPIC_CAPTURE
@@ -63,6 +77,8 @@ log = logging.getLogger(__name__)
 MAGIC = b"\x89MCAP0\r\n"
 RECORD_HEAD = 9  # opcode (1) + length (8)
 RECORD_LIMIT = 1 << 30  # a record longer than 1 GiB is corruption, not a capture
+FOOTER_RECORD = RECORD_HEAD + 20  # opcode, length, summary_start, summary_offset_start, crc
+_KNOWN_OPCODES = frozenset(int(o) for o in Opcode)
 
 
 class DamageKind(enum.Enum):
@@ -85,15 +101,34 @@ class Damage:
         return f"{self.path}: {self.kind.value} at byte {self.offset}: {self.detail}"
 
 
+class DropCause(enum.Enum):
+    """Why a capture was not delivered (the short name used in reports)."""
+
+    TORN = "torn"  # its chunk runs past the end of the file (the capture in flight)
+    CRC = "crc"  # its chunk's CRC does not match: the bytes are not what was written
+    CORRUPT = "corrupt"  # its chunk cannot be decompressed or parsed
+    PARTIAL = "partial"  # some of its messages are missing (or its capture message)
+    NO_CHANNEL = "no_channel"  # its messages use a channel whose record is lost
+
+
 @dataclass(frozen=True)
 class IncompleteCapture:
-    """A capture whose messages were only partly recorded (skipped by the reader)."""
+    """A capture whose messages were only partly recorded or are damaged (skipped)."""
 
     path: Path
     index: int | None  # None: unknown (the chunk holding it is torn or unreadable)
     offset: int
     topics: tuple[str, ...]  # topics that were present
     reason: str
+    cause: DropCause = DropCause.PARTIAL
+    claimed_index: int | None = None  # the index a damaged chunk's messages claim (unsure)
+
+    def label(self) -> str:
+        if self.index is not None:
+            return str(self.index)
+        if self.claimed_index is not None:
+            return f"{self.claimed_index}?"
+        return "?"
 
 
 @dataclass(frozen=True)
@@ -127,6 +162,7 @@ class _Pending:
     index: int
     offset: int
     messages: list[RawMessage]
+    broken: str | None = None  # a message of this capture is on a lost channel
 
 
 def _opname(opcode: int) -> str:
@@ -145,7 +181,7 @@ class SegmentScan:
     format version); damage never raises, it is recorded in :attr:`damage`.
     """
 
-    def __init__(self, path: Path, *, validate_crcs: bool = False) -> None:
+    def __init__(self, path: Path, *, validate_crcs: bool = True) -> None:
         self.path = Path(path)
         self.validate_crcs = validate_crcs
         self.size_bytes = 0
@@ -176,6 +212,14 @@ class SegmentScan:
         self._data_crc = zlib.crc32(MAGIC)
         self._summary_crc = 0
         self._in_summary = False
+        self._resync_from: int | None = None
+        self.statistics_mismatch: str | None = None
+        # from the summary section of a finalized file (loaded at open, CRC-checked)
+        self._summary_loaded = False
+        self._summary_schemas: dict[int, Schema] = {}
+        self._summary_channels: dict[int, Channel] = {}
+        self._summary_chunk_starts: list[int] = []
+        self._resynced = False
 
     # ------------------------------------------------------------ lifecycle
     def __enter__(self) -> SegmentScan:
@@ -209,6 +253,8 @@ class SegmentScan:
         except OSError as exc:
             raise RecordingError(f"{self.path}: cannot read: {exc.strerror or exc}") from exc
         start = self._f.read(len(MAGIC))
+        if start == MAGIC:
+            self._load_summary()
         if start != MAGIC:
             if len(start) < len(MAGIC) and MAGIC.startswith(start):
                 what = "is empty" if not start else "ends inside the MCAP magic"
@@ -231,17 +277,15 @@ class SegmentScan:
             self._finish()
             return self
         header = self._parse(off, opcode, body)
-        if not isinstance(header, Header):
-            self._finish()
-            return self
-        self.header = header
+        if isinstance(header, Header):
+            self.header = header
+        # a malformed header is damage; the records after it are still framed
         for rec in self._records:
             off, opcode, _, body = rec
             if opcode not in (Opcode.METADATA, Opcode.ATTACHMENT):
                 self._pushback = rec
                 break
-            if not self._handle_preamble(off, opcode, body):
-                break
+            self._handle_preamble(off, opcode, body)
         self._check_format()
         if self.done or (self._pushback is None and self.damage):
             self._finish()
@@ -256,15 +300,20 @@ class SegmentScan:
             seg = self.metadata.get(META_SEGMENT)
             self.segment_info = parse_segment_record(seg) if seg is not None else None
             return
-        assert self.header is not None
-        ours = self.header.library.startswith(LIBRARY_PREFIX)
+        ours = self.header is None or self.header.library.startswith(LIBRARY_PREFIX)
         if self.damage and (ours or session is not None):
-            return  # our file, torn inside its metadata: damage, not a format error
+            return  # our file, damaged inside its metadata: damage, not a format error
+        profile = self.header.profile if self.header is not None else "?"
+        library = self.header.library if self.header is not None else "?"
         raise FormatError(
             f"{self.path}: MCAP file but not a topo-nbv recording: no '{META_SESSION}' "
-            f"metadata record before the data (profile {self.header.profile!r}, "
-            f"written by {self.header.library!r})"
+            f"metadata record before the data (profile {profile!r}, written by {library!r})"
         )
+
+    @property
+    def ours(self) -> bool:
+        """Written by this package (its header's library), as far as the header says."""
+        return self.header is not None and self.header.library.startswith(LIBRARY_PREFIX)
 
     def _handle_preamble(self, off: int, opcode: int, body: bytes) -> bool:
         rec = self._parse(off, opcode, body)
@@ -275,7 +324,14 @@ class SegmentScan:
 
     def _handle_side_record(self, off: int, body: bytes, rec: object) -> None:
         if isinstance(rec, Metadata):
-            self.metadata.setdefault(rec.name, dict(rec.metadata))
+            data = dict(rec.metadata)
+            if self.validate_crcs:
+                bad = seal_mismatch(data)
+                if bad is not None:
+                    self._add_damage(off, DamageKind.CRC, f"metadata record {rec.name!r}: {bad} "
+                                     "(record ignored)")
+                    return
+            self.metadata.setdefault(rec.name, data)
         elif isinstance(rec, Attachment):
             if self.validate_crcs:
                 (stored,) = struct.unpack("<I", body[-4:])
@@ -296,12 +352,98 @@ class SegmentScan:
         self.close()
 
     # ------------------------------------------------------------ framing
+    def _load_summary(self) -> None:
+        """Schemas, channels and chunk offsets from the summary of a finalized file.
+
+        Only a summary whose footer is intact and whose CRC matches is used (it is a
+        second copy of what the data section holds, used where that is damaged).
+        """
+        f = self._f
+        assert f is not None
+        size = self.size_bytes
+        if size < 2 * len(MAGIC) + FOOTER_RECORD:
+            return
+        try:
+            footer_off = size - len(MAGIC) - FOOTER_RECORD
+            f.seek(footer_off)
+            tail = f.read(FOOTER_RECORD + len(MAGIC))
+            if len(tail) != FOOTER_RECORD + len(MAGIC) or tail[-len(MAGIC):] != MAGIC:
+                return
+            opcode, length = struct.unpack("<BQ", tail[:RECORD_HEAD])
+            if opcode != Opcode.FOOTER or length != 20:
+                return
+            summary_start, _, summary_crc = struct.unpack("<QQI", tail[RECORD_HEAD:FOOTER_RECORD])
+            if not len(MAGIC) < summary_start < footer_off:
+                return
+            f.seek(summary_start)
+            data = f.read(footer_off - summary_start)
+            if summary_crc == 0 or zlib.crc32(tail[:RECORD_HEAD + 16], zlib.crc32(data)) \
+                    != summary_crc:
+                return  # no CRC to trust it by, or damaged: not used
+            schemas: dict[int, Schema] = {}
+            channels: dict[int, Channel] = {}
+            starts: list[int] = []
+            pos = 0
+            while pos + RECORD_HEAD <= len(data):
+                op, n = struct.unpack("<BQ", data[pos:pos + RECORD_HEAD])
+                body = data[pos + RECORD_HEAD:pos + RECORD_HEAD + n]
+                if len(body) != n:
+                    return
+                stream = ReadDataStream(io.BytesIO(body))
+                if op == Opcode.SCHEMA:
+                    sch = Schema.read(stream)
+                    schemas[sch.id] = sch
+                elif op == Opcode.CHANNEL:
+                    ch = Channel.read(stream)
+                    channels[ch.id] = ch
+                elif op == Opcode.CHUNK_INDEX:
+                    starts.append(int(ChunkIndex.read(stream).chunk_start_offset))
+                pos += RECORD_HEAD + n
+        except Exception:  # untrusted bytes: a summary that does not parse is not used
+            log.debug("%s: summary not usable", self.path, exc_info=True)
+            return
+        finally:
+            f.seek(len(MAGIC))
+        self._summary_schemas, self._summary_channels = schemas, channels
+        self._summary_chunk_starts = sorted(starts)
+        self._summary_loaded = True
+
+    def _next_chunk_after(self, off: int) -> int | None:
+        for start in self._summary_chunk_starts:
+            if start > off:
+                return start
+        return None
+
+    def _framing_damage(self, off: int, kind: DamageKind, detail: str) -> int | None:
+        """Record framing damage at ``off``; the offset to resume at, or None to stop."""
+        nxt = self._next_chunk_after(off)
+        if nxt is None:
+            self._add_damage(off, kind, detail)
+            return None
+        self._add_damage(off, DamageKind.CORRUPT, f"{detail}; bytes {off}..{nxt} skipped, "
+                         "reading resumes at the next chunk listed in the summary")
+        self._resynced = True
+        return nxt
+
+    def request_resync(self, off: int) -> None:
+        """After a record at ``off`` that did not parse: continue at the next chunk the
+        summary lists (when there is one); else with the next record as framed."""
+        self._resync_from = off
+
     def _raw_records(self) -> Iterator[tuple[int, int, bytes, bytes]]:
-        """(offset, opcode, head, body) of each record; records damage and stops."""
+        """(offset, opcode, head, body) of each record; records damage and stops (or, in a
+        finalized file, resumes at the next chunk of the summary's index)."""
         f = self._f
         assert f is not None
         off = len(MAGIC)
         while True:
+            if self._resync_from is not None:
+                nxt = self._next_chunk_after(self._resync_from)
+                self._resync_from = None
+                if nxt is not None and nxt != off:
+                    self._resynced = True
+                    off = nxt
+                    f.seek(off)
             head = f.read(RECORD_HEAD)
             if not head:
                 self._add_damage(off, DamageKind.NO_FOOTER,
@@ -312,21 +454,33 @@ class SegmentScan:
                                  f"file ends inside a record header ({len(head)} of 9 bytes)")
                 return
             opcode, length = struct.unpack("<BQ", head)
-            if length > RECORD_LIMIT:
-                self._add_damage(off, DamageKind.CORRUPT,
-                                 f"{_opname(opcode)} record claims {length} bytes")
-                return
+            problem: tuple[DamageKind, str] | None = None
             end = off + RECORD_HEAD + length
-            if end > self.size_bytes:
-                self._add_damage(
-                    off, DamageKind.TRUNCATED,
+            if opcode not in _KNOWN_OPCODES:
+                problem = (DamageKind.CORRUPT, f"unknown record {_opname(opcode)} "
+                           f"({length} bytes): the framing is damaged")
+            elif length > RECORD_LIMIT:
+                problem = (DamageKind.CORRUPT, f"{_opname(opcode)} record claims {length} bytes")
+            elif end > self.size_bytes:
+                torn = not self._summary_loaded  # a finalized file is not torn: corrupt
+                problem = (
+                    DamageKind.TRUNCATED if torn else DamageKind.CORRUPT,
                     f"{_opname(opcode)} record of {length} bytes runs past the end of the "
                     f"file ({self.size_bytes} bytes)",
                 )
                 if opcode == Opcode.CHUNK:
                     self.incomplete.append(IncompleteCapture(
-                        self.path, None, off, (), "its chunk is torn (the capture in flight)"))
-                return
+                        self.path, None, off, (),
+                        "its chunk is torn (the capture in flight)" if torn
+                        else "its chunk's length is damaged",
+                        DropCause.TORN if torn else DropCause.CORRUPT))
+            if problem is not None:
+                resume = self._framing_damage(off, *problem)
+                if resume is None:
+                    return
+                off = resume
+                f.seek(off)
+                continue
             body = f.read(length)
             if len(body) < length:
                 self._add_damage(off, DamageKind.TRUNCATED, "file shrank while reading")
@@ -387,9 +541,21 @@ class SegmentScan:
                     continue
                 if self._in_summary and opcode in (Opcode.SCHEMA, Opcode.CHANNEL):
                     continue
+                if (opcode == Opcode.MESSAGE and self.ours) or opcode == Opcode.HEADER:
+                    # this writer puts every message in a chunk: misframed bytes
+                    self._add_damage(off, DamageKind.CORRUPT, f"unexpected {_opname(opcode)} "
+                                     "record in the data section: the framing is damaged")
+                    if self._next_chunk_after(off) is None:
+                        break
+                    self.request_resync(off)
+                    continue
                 rec = self._parse(off, opcode, body)
                 if rec is None:
-                    break
+                    if opcode == Opcode.CHUNK:
+                        self._lost_chunk(off, DropCause.CORRUPT, "chunk record is malformed",
+                                         pending)
+                    self.request_resync(off)
+                    continue
                 if isinstance(rec, Chunk):
                     yield from self._handle_chunk(off, rec, pending)
                 elif isinstance(rec, (Schema, Channel, Message)):
@@ -403,6 +569,7 @@ class SegmentScan:
                     self.statistics = rec
                 elif isinstance(rec, Footer):
                     self._handle_footer(off, rec)
+                    self._check_statistics()
                     break
             self._flush_pending(pending, "file ends before its capture message")
         finally:
@@ -413,6 +580,23 @@ class SegmentScan:
         if self.validate_crcs and rec.data_section_crc not in (0, self._data_crc):
             self._add_damage(off, DamageKind.CRC, f"data section CRC {self._data_crc:08x} != "
                              f"stored {rec.data_section_crc:08x}")
+
+    def _check_statistics(self) -> None:
+        """A finalized file's statistics against what the data section held: a record
+        skipped unnoticed (e.g. a chunk whose opcode byte flipped) shows up here."""
+        stats = self.statistics
+        if stats is None or not self.finalized:
+            return
+        scanned = sum(self.topic_counts.values())
+        lost = any(i.cause is not DropCause.PARTIAL for i in self.incomplete)
+        if stats.chunk_count != self.chunk_count:
+            self.statistics_mismatch = (f"summary statistics count {stats.chunk_count} chunks, "
+                                        f"the data section holds {self.chunk_count}")
+        elif stats.message_count != scanned and not lost:
+            self.statistics_mismatch = (f"summary statistics count {stats.message_count} "
+                                        f"messages, the data section holds {scanned}")
+        if self.statistics_mismatch is not None and not self.damage:
+            self._add_damage(0, DamageKind.CORRUPT, self.statistics_mismatch)
 
     def _handle_footer(self, off: int, footer: Footer) -> None:
         assert self._f is not None
@@ -435,22 +619,26 @@ class SegmentScan:
         try:
             inner = breakup_chunk(chunk, validate_crc=self.validate_crcs)
         except CRCValidationError as exc:
-            self._lost_chunk(off, DamageKind.CRC, f"chunk: {exc}", pending)
+            self._add_damage(off, DamageKind.CRC, f"chunk: {exc}")
+            self._lost_chunk(off, DropCause.CRC, "its chunk's CRC does not match (the bytes "
+                             "are not what was written)", pending, claimed=_claimed_index(chunk))
             return
         except Exception as exc:  # untrusted bytes: undecompressable/malformed chunk
-            self._lost_chunk(off, DamageKind.CORRUPT, f"chunk cannot be read: {exc!r}", pending)
+            self._add_damage(off, DamageKind.CORRUPT, f"chunk cannot be read: {exc!r}")
+            self._lost_chunk(off, DropCause.CORRUPT, "its chunk cannot be read", pending)
             return
         for rec in inner:
             if isinstance(rec, (Schema, Channel, Message)):
                 yield from self._handle_inner(off, rec, pending)
 
     def _lost_chunk(
-        self, off: int, kind: DamageKind, detail: str, pending: list[_Pending | None]
+        self, off: int, cause: DropCause, reason: str, pending: list[_Pending | None],
+        *, claimed: int | None = None,
     ) -> None:
-        self._add_damage(off, kind, detail)
+        """The capture in ``chunk`` at ``off`` is lost (the caller recorded the damage)."""
         self._flush_pending(pending, "the next chunk is unreadable")
-        self.incomplete.append(IncompleteCapture(self.path, None, off, (),
-                                                 f"its chunk is unreadable ({kind.value})"))
+        self.incomplete.append(IncompleteCapture(self.path, None, off, (), reason, cause,
+                                                 claimed))
 
     def _handle_inner(
         self, off: int, rec: Schema | Channel | Message, pending: list[_Pending | None]
@@ -464,13 +652,7 @@ class SegmentScan:
             if schema is not None:
                 self.topic_schemas[rec.topic] = schema.name
             return
-        channel = self._channels.get(rec.channel_id)
-        if channel is None:
-            self._add_damage(off, DamageKind.CORRUPT,
-                             f"message on unknown channel {rec.channel_id}")
-            return
-        self.topic_counts[channel.topic] += 1
-        raw = RawMessage(channel.topic, self._schemas.get(channel.schema_id), channel, rec)
+        channel = self._channel(rec.channel_id)
         cur = pending[0]
         if cur is not None and cur.index != rec.sequence:
             self._flush_pending(pending, f"capture {rec.sequence} began before its capture "
@@ -478,6 +660,14 @@ class SegmentScan:
             cur = None
         if cur is None:
             cur = pending[0] = _Pending(rec.sequence, off, [])
+        if channel is None:
+            if cur.broken is None:
+                self._add_damage(off, DamageKind.CORRUPT, f"message of capture {rec.sequence} "
+                                 f"on channel {rec.channel_id}, whose Channel record is lost")
+            cur.broken = f"a message is on channel {rec.channel_id}, whose Channel record is lost"
+            return
+        self.topic_counts[channel.topic] += 1
+        raw = RawMessage(channel.topic, self._schema(channel.schema_id), channel, rec)
         cur.messages.append(raw)
         if channel.topic == TOPIC_CAPTURE.name:
             group = self._complete(cur)
@@ -485,7 +675,29 @@ class SegmentScan:
             if group is not None:
                 yield group
 
+    def _channel(self, channel_id: int) -> Channel | None:
+        channel = self._channels.get(channel_id)
+        if channel is None:
+            channel = self._summary_channels.get(channel_id)
+            if channel is not None:
+                self._channels[channel_id] = channel
+                schema = self._schema(channel.schema_id)
+                if schema is not None:
+                    self.topic_schemas.setdefault(channel.topic, schema.name)
+        return channel
+
+    def _schema(self, schema_id: int) -> Schema | None:
+        schema = self._schemas.get(schema_id)
+        if schema is None:
+            schema = self._summary_schemas.get(schema_id)
+            if schema is not None:
+                self._schemas[schema_id] = schema
+        return schema
+
     def _complete(self, cur: _Pending) -> RawGroup | None:
+        if cur.broken is not None:
+            self._incomplete(cur, cur.broken, DropCause.NO_CHANNEL)
+            return None
         raw = cur.messages[-1]
         topics = tuple(m.topic for m in cur.messages)
         try:
@@ -510,14 +722,19 @@ class SegmentScan:
         self.last_stamp_ns = stamp
         return RawGroup(self.path, cur.index, cur.offset, tuple(cur.messages), msg)
 
-    def _incomplete(self, cur: _Pending, reason: str) -> None:
+    def _incomplete(self, cur: _Pending, reason: str,
+                    cause: DropCause = DropCause.PARTIAL) -> None:
         topics = tuple(m.topic for m in cur.messages)
         self.incomplete.append(IncompleteCapture(self.path, cur.index, cur.offset, topics,
-                                                 reason))
+                                                 reason, cause))
 
     def _flush_pending(self, pending: list[_Pending | None], reason: str) -> None:
-        if pending[0] is not None:
-            self._incomplete(pending[0], reason)
+        cur = pending[0]
+        if cur is not None:
+            if cur.broken is not None:
+                self._incomplete(cur, cur.broken, DropCause.NO_CHANNEL)
+            else:
+                self._incomplete(cur, reason)
             pending[0] = None
 
     # ------------------------------------------------------------ decoding
@@ -536,6 +753,17 @@ class SegmentScan:
 
 
 _SKIPPED = object()
+
+
+def _claimed_index(chunk: Chunk) -> int | None:
+    """The capture index the messages of a chunk whose CRC failed claim (for the report
+    only: the bytes are damaged); None if they do not agree on one."""
+    try:
+        seqs = {int(r.sequence) for r in breakup_chunk(chunk, validate_crc=False)
+                if isinstance(r, Message)}
+    except Exception:  # untrusted bytes
+        return None
+    return seqs.pop() if len(seqs) == 1 else None
 
 
 def _chain_one(

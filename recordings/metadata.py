@@ -11,12 +11,17 @@ with the same three records (before any schema, channel or chunk):
 * ``topo_nbv.segment``: this segment's number and creation time.
 
 The JSON values are the source of truth when reading back; the flat copies are checked
-for nothing.
+for nothing. Each of these records carries a ``crc32`` key (:func:`seal`): the CRC32 of
+its other keys and values, so that a flipped byte inside a record is detected where it
+is read, not only by the data-section CRC at the end of a finalized file. Records
+without the key (files written before it existed) are accepted as they are.
 """
 
 from __future__ import annotations
 
 import json
+import zlib
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -34,6 +39,31 @@ META_SESSION = "topo_nbv.session"
 META_RIG = "topo_nbv.rig"
 META_SEGMENT = "topo_nbv.segment"
 META_RECOVERED = "topo_nbv.recovered"
+
+SEAL_KEY = "crc32"
+
+
+def _seal_crc(record: Mapping[str, str]) -> str:
+    items = sorted((k, v) for k, v in record.items() if k != SEAL_KEY)
+    text = json.dumps(items, separators=(",", ":"), ensure_ascii=False)
+    return f"{zlib.crc32(text.encode('utf-8')):08x}"
+
+
+def seal(record: Mapping[str, str]) -> dict[str, str]:
+    """``record`` plus its ``crc32`` key (CRC32 of the sorted other items as JSON)."""
+    out = {k: v for k, v in record.items() if k != SEAL_KEY}
+    out[SEAL_KEY] = _seal_crc(out)
+    return out
+
+
+def seal_mismatch(record: Mapping[str, str]) -> str | None:
+    """Why a sealed record's content does not match its ``crc32``; None if it does or the
+    record carries no seal (older files)."""
+    stored = record.get(SEAL_KEY)
+    if stored is None:
+        return None
+    actual = _seal_crc(record)
+    return None if stored == actual else f"record CRC {actual} != stored {stored}"
 
 
 @dataclass(frozen=True)
@@ -93,11 +123,11 @@ def session_records(meta: SessionMeta) -> dict[str, dict[str, str]]:
         if meta.intrinsics is None
         else repr(meta.intrinsics.depth_scale_m),
     }
-    return {META_SESSION: session, META_RIG: rig_rec}
+    return {META_SESSION: seal(session), META_RIG: seal(rig_rec)}
 
 
 def segment_record(info: SegmentInfo) -> dict[str, str]:
-    return {"segment_index": str(info.segment_index), "created_ns": str(info.created_ns)}
+    return seal({"segment_index": str(info.segment_index), "created_ns": str(info.created_ns)})
 
 
 def parse_segment_record(data: dict[str, str]) -> SegmentInfo | None:

@@ -132,7 +132,7 @@ def _segment_report(scan: SegmentScan, undecodable: list[UndecodableCapture]) ->
 
 
 def read_file(path: Path, *, load_depth: bool = False,
-              validate_crcs: bool = False) -> Iterator[Capture]:
+              validate_crcs: bool = True) -> Iterator[Capture]:
     """Complete captures of one segment file, in file order.
 
     Raises :class:`NotMcapError` / :class:`FormatError` (naming the file) at call time
@@ -149,7 +149,7 @@ class SessionReader:
     """
 
     def __init__(self, session_dir: Path, segments: list[Path], meta: SessionMeta,
-                 *, validate_crcs: bool = False) -> None:
+                 *, validate_crcs: bool = True) -> None:
         self.session_dir = session_dir
         self.segments = segments
         self.meta = meta
@@ -227,7 +227,7 @@ def _read_meta(path: Path) -> SessionMeta | None:
         return scan.meta
 
 
-def open_session(session_dir: Path, *, validate_crcs: bool = False) -> SessionReader:
+def open_session(session_dir: Path, *, validate_crcs: bool = True) -> SessionReader:
     """Open a session directory (or a single segment file, read as a one-file session).
 
     Raises :class:`NotASessionError` if there are no segment files,

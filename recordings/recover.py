@@ -1,18 +1,21 @@
 """``recover``: rebuild a complete, indexed segment from a damaged one.
 
-Every complete capture group is copied byte for byte (same schemas, topics, log times
-and sequence numbers) into a new file with a summary and footer; metadata records and
-attachments are copied too, plus a ``topo_nbv.recovered`` record saying what was lost.
+Every complete capture group whose chunk passed its CRC is copied byte for byte (same
+schemas, topics, log times and sequence numbers) into a new file with a summary and
+footer; metadata records and attachments that passed their checks are copied too, plus a
+``topo_nbv.recovered`` record saying what was dropped and why. A capture whose CRC
+failed is never written: fresh CRCs on the copy would launder the damage.
 """
 
 from __future__ import annotations
 
+from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
 from recordings.errors import FormatError, WriterError
-from recordings.mcapio import Damage, IncompleteCapture, SegmentScan
-from recordings.metadata import META_RECOVERED
+from recordings.mcapio import Damage, DropCause, IncompleteCapture, SegmentScan
+from recordings.metadata import META_RECOVERED, seal
 from recordings.segment import SegmentFile
 
 
@@ -28,6 +31,29 @@ class RecoverResult:
     def lost_count(self) -> int:
         return len(self.lost)
 
+    def dropped_by_cause(self) -> dict[DropCause, int]:
+        """How many captures were dropped, per cause (CRC mismatch, torn, ...)."""
+        return dict(Counter(i.cause for i in self.lost))
+
+    def describe_dropped(self) -> str:
+        """e.g. ``lost 2 (1 crc: CRC mismatch, 1 torn: the capture in flight)``."""
+        if not self.lost:
+            return "lost 0"
+        parts = [f"{n} {cause.value}: {CAUSE_TEXT[cause]}"
+                 for cause, n in sorted(self.dropped_by_cause().items(),
+                                        key=lambda kv: kv[0].value)]
+        indices = ", ".join(i.label() for i in self.lost)
+        return f"lost {self.lost_count} ({'; '.join(parts)}; indices: {indices})"
+
+
+CAUSE_TEXT = {
+    DropCause.TORN: "torn chunk (the capture in flight when the writer died)",
+    DropCause.CRC: "CRC mismatch (the bytes are not what was written)",
+    DropCause.CORRUPT: "chunk cannot be read",
+    DropCause.PARTIAL: "incomplete capture (messages missing)",
+    DropCause.NO_CHANNEL: "its channel record is lost",
+}
+
 
 def recover_file(source: Path, output: Path, *, compression: str = "zstd",
                  fsync: bool = True) -> RecoverResult:
@@ -42,7 +68,7 @@ def recover_file(source: Path, output: Path, *, compression: str = "zstd",
         raise WriterError(f"{output} already exists; refusing to overwrite it")
     if output.resolve() == source.resolve():
         raise WriterError("the output must be a new file, not the source")
-    scan = SegmentScan(source).open()
+    scan = SegmentScan(source, validate_crcs=True).open()
     try:
         if scan.meta is None:
             raise FormatError(f"{source}: damaged before its session metadata: nothing to "
@@ -61,7 +87,8 @@ def recover_file(source: Path, output: Path, *, compression: str = "zstd",
                     if raw.schema is None:
                         continue
                     cid = out.raw_channel(raw.topic, raw.schema.name, raw.schema.encoding,
-                                          raw.schema.data, raw.channel.message_encoding)
+                                          raw.schema.data, raw.channel.message_encoding,
+                                          metadata=raw.channel.metadata)
                     batch.append((cid, int(raw.message.log_time), bytes(raw.message.data)))
                 out.write_group(batch, sequence=group.index)
                 saved += 1
@@ -75,12 +102,13 @@ def recover_file(source: Path, output: Path, *, compression: str = "zstd",
     damage = tuple(scan.damage)
     # the summary of what happened goes in after the data (a metadata record may come
     # anywhere in MCAP; readers collect them all)
-    out.add_metadata(META_RECOVERED, {
+    out.add_metadata(META_RECOVERED, seal({
         "source": str(source),
         "saved_captures": str(saved),
         "lost_captures": str(len(lost)),
-        "lost_indices": ",".join("?" if i.index is None else str(i.index) for i in lost),
+        "lost_indices": ",".join(i.label() for i in lost),
+        "lost_causes": ",".join(i.cause.value for i in lost),
         "damage": "; ".join(d.describe() for d in damage),
-    })
+    }))
     out.finish()
     return RecoverResult(source, output, saved, lost, damage)

@@ -16,6 +16,7 @@ from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import BinaryIO
 
+from mcap.records import Channel, Schema
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, IndexType
 from mcap.writer import Writer as McapWriter
 
@@ -37,6 +38,33 @@ COMPRESSIONS: dict[str, CompressionType] = {
 _MEDIA_TYPES = {".toml": "application/toml", ".json": "application/json",
                 ".yaml": "application/yaml", ".yml": "application/yaml",
                 ".rules": "text/plain", ".txt": "text/plain", ".ply": "application/x-ply"}
+
+
+# The QoS rosbag2 (Humble and later) records for a topic, as the YAML it stores in the
+# ``offered_qos_profiles`` channel metadata the MCAP ``ros2`` profile requires: one
+# publisher, keep-last history of the default depth, reliable, volatile, no deadline,
+# lifespan or lease (the "infinite" durations as rclcpp reports them).
+_INFINITE = "\n    sec: 9223372036\n    nsec: 854775807"
+OFFERED_QOS_PROFILES = (
+    "- history: 1\n"
+    "  depth: 10\n"
+    "  reliability: 1\n"
+    "  durability: 2\n"
+    f"  deadline:{_INFINITE}\n"
+    f"  lifespan:{_INFINITE}\n"
+    "  liveliness: 1\n"
+    f"  liveliness_lease_duration:{_INFINITE}\n"
+    "  avoid_ros_namespace_conventions: false"
+)
+QOS_KEY = "offered_qos_profiles"
+
+
+def channel_metadata(source: Mapping[str, str] | None = None) -> dict[str, str]:
+    """Channel metadata: ``source``'s (when copying a channel) with ``offered_qos_profiles``
+    added where it is missing (files written before it was recorded)."""
+    out = dict(source or {})
+    out.setdefault(QOS_KEY, OFFERED_QOS_PROFILES)
+    return out
 
 
 def software_version() -> str:
@@ -105,6 +133,10 @@ class SegmentFile:
         self._closed = False
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
+        # channel id -> its Schema and Channel records, repeated in every chunk that uses
+        # the channel, so that a damaged chunk does not take the channel with it
+        self._records: dict[int, tuple[Schema, Channel]] = {}
+        self._new_in_group: set[int] = set()
         try:
             self._f = open_exclusive(self.path)
         except FileExistsError as exc:
@@ -161,7 +193,7 @@ class SegmentFile:
 
     def raw_channel(
         self, topic: str, schema_name: str, schema_encoding: str, schema_data: bytes,
-        message_encoding: str,
+        message_encoding: str, *, metadata: Mapping[str, str] | None = None,
     ) -> int:
         cid = self._channels.get(topic)
         if cid is not None:
@@ -171,14 +203,34 @@ class SegmentFile:
         if sid is None:
             sid = self._w.register_schema(schema_name, schema_encoding, schema_data)
             self._schemas[key] = sid
-        cid = self._w.register_channel(topic, message_encoding, sid)
+        meta = channel_metadata(metadata)
+        cid = self._w.register_channel(topic, message_encoding, sid, metadata=meta)
         self._channels[topic] = cid
+        self._records[cid] = (
+            Schema(id=sid, name=schema_name, encoding=schema_encoding, data=schema_data),
+            Channel(id=cid, topic=topic, message_encoding=message_encoding, schema_id=sid,
+                    metadata=meta),
+        )
+        self._new_in_group.add(cid)
         return cid
+
+    def _repeat_channels(self, channel_ids: set[int]) -> None:
+        """Write the Schema and Channel records of ``channel_ids`` into the open chunk
+        (MCAP allows identical repeats; the first chunk that used them already has them)."""
+        builder = getattr(self._w, "_Writer__chunk_builder", None)
+        if builder is None:
+            return  # another mcap version: the summary still holds them
+        for cid in sorted(channel_ids - self._new_in_group):
+            schema, channel = self._records[cid]
+            builder.add_schema(schema)
+            builder.add_channel(channel)
 
     # -------------------------------------------------------------- groups
     def write_group(self, messages: list[tuple[int, int, bytes]], sequence: int) -> None:
         """Write (channel id, log time, data) messages as one chunk and make it durable."""
         with self._io("write capture"):
+            self._repeat_channels({cid for cid, _, _ in messages})
+            self._new_in_group.clear()
             for channel_id, log_time, data in messages:
                 self._w.add_message(channel_id, log_time, data, log_time, sequence)
             self._w.flush()  # closes the chunk and flushes Python's buffer to the OS

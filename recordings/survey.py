@@ -136,21 +136,15 @@ class Survey:
 
 
 def _statistics_mismatch(scan: SegmentScan) -> str | None:
-    stats = scan.statistics
-    if stats is None or not scan.finalized:
+    """The scan's statistics mismatch unless it is already reported as damage."""
+    text = scan.statistics_mismatch
+    if text is None or any(d.detail == text for d in scan.damage):
         return None
-    scanned = sum(scan.topic_counts.values())
-    if stats.message_count != scanned:
-        return (f"summary statistics count {stats.message_count} messages, "
-                f"the data section holds {scanned}")
-    if stats.chunk_count != scan.chunk_count:
-        return (f"summary statistics count {stats.chunk_count} chunks, "
-                f"the data section holds {scan.chunk_count}")
-    return None
+    return text
 
 
 def survey_segment(path: Path, captures: list[CaptureSummary],
-                   *, validate_crcs: bool = False) -> tuple[SegmentSurvey, SegmentScan]:
+                   *, validate_crcs: bool = True) -> tuple[SegmentSurvey, SegmentScan]:
     scan = SegmentScan(path, validate_crcs=validate_crcs).open()
     for g in scan.groups():
         m = g.capture_msg
@@ -186,7 +180,7 @@ def survey_segment(path: Path, captures: list[CaptureSummary],
     return seg, scan
 
 
-def survey(path: Path, *, validate_crcs: bool = False) -> Survey:
+def survey(path: Path, *, validate_crcs: bool = True) -> Survey:
     """Survey a session directory or one segment file.
 
     Raises :class:`NotMcapError` / :class:`FormatError` (naming the file) like the reader.

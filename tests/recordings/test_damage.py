@@ -15,6 +15,7 @@ from mcap.writer import Writer as McapWriter
 from recordings.errors import FormatError, NotASessionError, NotMcapError, RecordingError
 from recordings.layout import list_segments
 from recordings.mcapio import DamageKind, SegmentScan
+from recordings.metadata import META_SESSION, SEAL_KEY, seal, session_records
 from recordings.reader import open_session, read_file
 from recordings.types import Capture
 from tests.recordings.conftest import assert_same_capture, demo_captures, write_session
@@ -161,14 +162,25 @@ def test_foreign_mcap_gives_format_error(tmp_path: Path) -> None:
 
 
 def test_newer_format_version_is_refused(session_dir: Path) -> None:
-    write_session(session_dir, demo_captures(1))
+    meta = write_session(session_dir, demo_captures(1))
     (seg,) = list_segments(session_dir)
     raw = seg.read_bytes()
     key = b"format_version\x01\x00\x00\x001"
     assert raw.count(key) == 1
-    seg.write_bytes(raw.replace(key, key[:-1] + b"9"))
+    # a newer writer seals its record: change the version and the seal together
+    record = session_records(meta)[META_SESSION]
+    newer = seal({**record, "format_version": "9"})
+    old_crc, new_crc = record[SEAL_KEY].encode(), newer[SEAL_KEY].encode()
+    assert raw.count(old_crc) == 1
+    seg.write_bytes(raw.replace(key, key[:-1] + b"9").replace(old_crc, new_crc))
     with pytest.raises(FormatError, match="format version 9 is not supported"):
         open_session(session_dir)
+    # the same change without its seal is damage, not a newer format
+    seg.write_bytes(raw.replace(key, key[:-1] + b"9"))
+    with SegmentScan(seg) as scan:
+        assert scan.meta is None
+        assert [d.kind for d in scan.damage] == [DamageKind.CRC]
+        assert "topo_nbv.session" in scan.damage[0].detail
 
 
 def test_empty_and_missing_paths(tmp_path: Path) -> None:
