@@ -126,7 +126,7 @@ def test_channels_from_the_summary_when_chunks_do_not_repeat_them(
 def test_every_chunk_repeats_its_schemas_and_channels_with_qos(
     ref: tuple[Path, list[Capture]]
 ) -> None:
-    from mcap.records import Channel, Chunk, Schema
+    from mcap.records import Channel, Chunk, Message, Schema
     from mcap.stream_reader import StreamReader, breakup_chunk
 
     seg, _ = ref
@@ -137,7 +137,7 @@ def test_every_chunk_repeats_its_schemas_and_channels_with_qos(
         recs = breakup_chunk(chunk, validate_crc=True)
         chans = {r.id: r for r in recs if isinstance(r, Channel)}
         schemas = {r.id for r in recs if isinstance(r, Schema)}
-        used = {r.channel_id for r in recs if hasattr(r, "sequence")}
+        used = {r.channel_id for r in recs if isinstance(r, Message)}
         assert used <= set(chans) and {chans[c].schema_id for c in used} <= schemas
         assert all(QOS_KEY in c.metadata and "reliability: 1" in c.metadata[QOS_KEY]
                    for c in chans.values())
