@@ -26,9 +26,14 @@ def main() -> None:
 
 def _register() -> None:
     from daemon import cli_camera, cli_capture, cli_motors
+    from daemon.serve.cli import serve_cmd
 
     for module in (cli_motors, cli_camera, cli_capture):
         module.register(main)
+    main.add_command(serve_cmd)
 
 
 _register()
+
+if __name__ == "__main__":
+    main()

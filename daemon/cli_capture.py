@@ -14,12 +14,11 @@ session or the rig; 130 aborted by a repeated signal (the files are still readab
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import logging
+import math
 import os
 import sys
-from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -29,21 +28,17 @@ from daemon.cli_object import (
     SEED_HELP,
     ObjectChoice,
     choose_object,
-    mount_object,
     object_source_options,
-    resolve_seed,
 )
 from daemon.errors import ConfigError, DaemonError
+from daemon.running import DEFAULT_SIM_SPEED, session_geometry
 from recordings.errors import RecordingError
 
 if TYPE_CHECKING:
-    from daemon.camera.base import DepthCamera
-    from daemon.camera.config import CameraConfig
-    from daemon.motors.base import MotorBus
-    from daemon.motors.config import MotorRigConfig
     from daemon.schedule import ScheduleKind
     from daemon.status import StatusSnapshot
-    from recordings.rig import RigGeometry
+
+__all__ = ["DEFAULT_SIM_SPEED", "register", "session_geometry"]
 
 log = logging.getLogger("daemon.capture")
 
@@ -55,8 +50,6 @@ class ConfigClickError(click.ClickException):
     """A configuration problem (exit code 2: restarting will not help)."""
 
     exit_code = EXIT_CONFIG
-
-DEFAULT_SIM_SPEED = 20.0
 
 
 def register(group: click.Group) -> None:
@@ -106,23 +99,10 @@ def _default_out() -> Path:
     return Path("captures")
 
 
-def _firmware_attachments(motor_source: Path, camera_cfg: object) -> dict[str, bytes]:
-    """The motor and camera configuration files, stored in every segment."""
-    files: dict[str, bytes] = {}
-    paths = [("motors", motor_source)]
-    cam_source = getattr(camera_cfg, "source_path", None)
-    if cam_source is not None:
-        paths.append(("camera", Path(cam_source)))
-    preset = getattr(getattr(camera_cfg, "device", None), "preset_file", None)
-    if preset is not None:
-        paths.append(("camera", Path(preset)))
-    for kind, path in paths:
-        try:
-            files[f"firmware_config/{kind}/{path.name}"] = path.read_bytes()
-        except OSError as exc:
-            raise ConfigError(f"cannot read {path} to attach it to the recording: {exc}") \
-                from exc
-    return files
+def check_finite(value: float | None, option: str) -> None:
+    """Refuse NaN and infinity (click's FloatRange lets NaN through): exit 2."""
+    if value is not None and not math.isfinite(value):
+        raise click.BadParameter(f"{value!r} is not a finite number", param_hint=option)
 
 
 # ------------------------------------------------------------------ run
@@ -169,7 +149,8 @@ def _firmware_attachments(motor_source: Path, camera_cfg: object) -> dict[str, b
               help="Where the status file goes (default: $RUNTIME_DIRECTORY, else "
                    "$XDG_RUNTIME_DIR/nbv-capture, else /tmp/nbv-capture-UID).")
 @click.option("--lock-dir", type=click.Path(file_okay=False, path_type=Path), default=None,
-              help="Lock files (default: OUT/.locks).")
+              help="Rig lock files (default: OUT/.locks). The session's own lock is always "
+                   "OUT/OBJECT/.SESSION.lock, next to the session, whatever this says.")
 @click.option("--progress/--no-progress", default=None,
               help="Progress bar on stderr (default: when stderr is a terminal).")
 @click.option("--fsync/--no-fsync", default=True, show_default=True,
@@ -205,6 +186,8 @@ def run_cmd(  # noqa: PLR0917 - one parameter per click option
     choice = choose_object(object_name, mesh_path, mesh_units, fit, mounting, sim=sim)
     if sim_speed is not None and not sim:
         raise click.UsageError("--sim-speed needs --sim")
+    check_finite(sim_speed, "--sim-speed")
+    check_finite(settle_s, "--settle-s")
     if sim and (port is not None or camera_serial is not None):
         raise click.UsageError("--port and --serial are for the real rig, not --sim")
     _configure_journal_logging()
@@ -227,6 +210,10 @@ def run_cmd(  # noqa: PLR0917 - one parameter per click option
         if _device_absent(exc):
             raise ConfigClickError(str(exc)) from exc
         raise click.ClickException(str(exc)) from exc
+    except OSError as exc:  # e.g. a read-only session directory met by the resume repair
+        where = f" ({exc.filename})" if exc.filename else ""
+        raise click.ClickException(f"file system error{where}: {exc.strerror or exc}") \
+            from exc
     sys.exit(result_code)
 
 
@@ -247,121 +234,50 @@ def _device_absent(exc: BaseException) -> bool:
     return False
 
 
-def session_geometry(motor_cfg: MotorRigConfig, camera_cfg: CameraConfig) -> RigGeometry:
-    """The rig geometry a session records: the motor config's IDs and limits, and the crop
-    the camera applies (its ``[crop] half_extent_m`` if set, else the rig's)."""
-    from daemon.rig import geometry_from_motor_config
-
-    geometry = geometry_from_motor_config(motor_cfg)
-    crop_m = camera_cfg.crop_half_extent(geometry.crop_half_extent_m)
-    return dataclasses.replace(geometry, crop_half_extent_m=crop_m)
-
-
 def _run(*, choice: ObjectChoice, poses: int, seed: int | None, out: Path,
          motor_config: Path | None,
          camera_config: Path | None, sim: bool, sim_speed: float, schedule: ScheduleKind,
          captures_per_segment: int, max_consecutive_failures: int, settle_s: float,
          port: str | None, camera_serial: str | None, runtime_dir: Path | None,
          lock_dir: Path | None, progress: bool, fsync: bool) -> int:
-    from daemon.camera.config import load_camera_config
-    from daemon.lock import DeviceLock, FileLock, LockHeldError, LockSet, rig_lock, session_lock
-    from daemon.motors.config import load_rig_config
-    from daemon.notify import SdNotifier
-    from daemon.rig import Rig, RigPolicy
-    from daemon.session import (
-        CaptureSession,
-        SessionConfig,
-        SessionMismatchError,
-        StopRequest,
-        install_signal_handlers,
-    )
+    from daemon.lock import LockHeldError
+    from daemon.running import RigOptions, prepare_rig, running_rig
+    from daemon.session import CaptureSession, SessionConfig, SessionMismatchError
     from daemon.status import runtime_dir as default_runtime_dir
 
-    motor_cfg = load_rig_config(motor_config)
-    if port is not None:
-        motor_cfg = motor_cfg.replace(port=port)
-    camera_cfg = load_camera_config(camera_config)
-    geometry = session_geometry(motor_cfg, camera_cfg)
-    attachments = _firmware_attachments(motor_cfg.source, camera_cfg)
+    prepared = prepare_rig(
+        RigOptions(choice=choice, seed=seed, motor_config=motor_config,
+                   camera_config=camera_config, sim=sim, sim_speed=sim_speed,
+                   settle_s=settle_s, port=port, camera_serial=camera_serial),
+        note=lambda text: click.echo(f"note: {text}", err=True))
     object_name = choice.name
-    seed, seed_source = resolve_seed(seed, object_name)
-    extra = {"rig": "simulated" if sim else "hardware", "object_seed_source": seed_source}
-    mounted = None
-    if sim:
-        from recordings.meshio import GROUND_TRUTH_ATTACHMENT
-
-        mounted = mount_object(choice, geometry.crop_half_extent_m)
-        if mounted.note:
-            click.echo(f"note: {mounted.note}", err=True)
-        extra.update(sim_speed=f"{sim_speed:g}", **mounted.metadata())
-        attachments[GROUND_TRUTH_ATTACHMENT] = mounted.ground_truth_ply()
     try:
         cfg = SessionConfig(
-            object_name=object_name, out_dir=out, poses=poses, seed=seed, schedule=schedule,
-            captures_per_segment=captures_per_segment,
+            object_name=object_name, out_dir=out, poses=poses, seed=prepared.seed,
+            schedule=schedule, captures_per_segment=captures_per_segment,
             max_consecutive_failures=max_consecutive_failures, fsync=fsync, progress=progress,
-            sim=sim, attachments=attachments, extra=extra,
+            sim=sim, attachments=prepared.attachments, extra=prepared.extra,
         )
     except ValueError as exc:
         raise click.UsageError(str(exc)) from exc
-    locks_at = lock_dir if lock_dir is not None else out / ".locks"
-    locks: list[FileLock | DeviceLock] = [session_lock(locks_at, object_name, cfg.session_id)]
-    if not sim:
-        locks.extend(rig_lock(locks_at, motor_cfg.port).locks)
-    stop = StopRequest()
-    restore_signals = install_signal_handlers(stop)
-    notifier = SdNotifier()
-    sim_rig = None
     try:
-        try:
-            held = LockSet(locks)
-            held.acquire()
-        except LockHeldError as exc:
-            click.echo(f"Error: {exc}", err=True)
-            return EXIT_LOCKED
-        try:
-            bus: MotorBus
-            factory: Callable[[], DepthCamera]
-            if sim:
-                from daemon.simrig import SimRig
-
-                assert mounted is not None
-                sim_rig = SimRig(motor_cfg, camera_cfg, geometry, object_name,
-                                 sim_speed=sim_speed, seed=seed, mesh=mounted.mesh).start()
-                bus = sim_rig.bus
-                factory = sim_rig.camera_factory
-                settle = settle_s / sim_speed
-            else:
-                from daemon.camera.realsense import RealSenseCamera
-                from daemon.motors.driver import DynamixelBus
-
-                bus = DynamixelBus(motor_cfg)
-
-                def factory() -> DepthCamera:
-                    return RealSenseCamera(camera_cfg, geometry, camera_serial)
-
-                settle = settle_s
-            rig = Rig(bus, factory(), RigPolicy(settle_s=settle), camera_factory=factory,
-                      heartbeat=notifier.watchdog)
+        with running_rig(prepared, lock_dir=lock_dir if lock_dir is not None else out / ".locks",
+                         session_dirs=[cfg.session_dir]) as running:
             run_dir = runtime_dir if runtime_dir is not None else default_runtime_dir()
-            session = CaptureSession(cfg, rig, geometry, notifier=notifier, stop=stop,
+            session = CaptureSession(cfg, running.rig, prepared.geometry,
+                                     notifier=running.notifier, stop=running.stop,
                                      run_dir=run_dir)
             log.info("event=start object=%s session=%s poses=%d seed=%d seed_source=%s "
                      "schedule=%s rig=%s mounting=%s pid=%d", object_name, cfg.session_dir,
-                     poses, seed, seed_source, schedule.value,
-                     f"sim(x{sim_speed:g})" if sim else motor_cfg.port,
-                     choice.mounting if sim else "-", os.getpid())
+                     poses, prepared.seed, prepared.seed_source, schedule.value,
+                     prepared.rig_label, choice.mounting if sim else "-", os.getpid())
             try:
                 result = session.run()
             except SessionMismatchError as exc:
                 raise ConfigClickError(str(exc)) from exc
-        finally:
-            held.release()
-    finally:
-        if sim_rig is not None:
-            sim_rig.close()
-        restore_signals()
-        notifier.close()
+    except LockHeldError as exc:
+        click.echo(f"Error: {exc}", err=True)
+        return EXIT_LOCKED
     summary = (f"{result.state.value}: {result.completed}/{result.planned} poses in "
                f"{result.session_dir} ({result.ok} ok, {result.failed} failed, "
                f"{result.written} written by this run)")
