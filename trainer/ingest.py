@@ -9,8 +9,13 @@ far (a streaming top-K: at most K x 200 clouds in memory, and the result is exac
 :func:`trainer.buckets.select_representatives` on the whole index). Other clouds are
 loaded later by :func:`load_clouds`.
 
-What the reader skipped (torn or incomplete captures, damaged segments, duplicates)
-is reported per session, never silently dropped. The index carries a content hash of
+What the reader skipped (torn or incomplete captures, captures whose CRC failed,
+damaged segments, duplicates) is reported per session, never silently dropped. The
+reader verifies every chunk's CRC (``validate_crcs``, on by default), and every OK capture
+passes sanity limits before it is indexed (:func:`check_capture`: finite coordinates,
+every point within the rig's recorded crop box, the point count its capture message
+states); one that fails is skipped with a named reason and counted, so it never reaches
+a bucket's representative or open3d. The index carries a content hash of
 everything read (ticks, status and cloud bytes of every capture, the recorded rig), so
 caches built from it (the view store) notice when a recording changes.
 
@@ -56,10 +61,14 @@ class IngestConfig:
     n_pitch: int = 10
     keep_per_bucket: int = 0  # > 0: keep the clouds of the K nearest captures per bucket
     min_points: int = 1  # OK captures with fewer points are counted, not indexed
-    validate_crcs: bool = False
+    validate_crcs: bool = True
+    crop_margin_m: float = 1e-3  # tolerance of the crop-box check (float32 rounding)
     progress: bool = False
 
     def __post_init__(self) -> None:
+        if not (math.isfinite(self.crop_margin_m) and self.crop_margin_m >= 0):
+            raise ConfigError(f"crop_margin_m must be a finite number >= 0, got "
+                              f"{self.crop_margin_m}")
         if self.keep_per_bucket < 0:
             raise ConfigError(f"keep_per_bucket must be >= 0, got {self.keep_per_bucket}")
         if self.min_points < 0:
@@ -94,6 +103,48 @@ class ViewRecord:
 
 
 @dataclass(frozen=True)
+class DamagedCapture:
+    """An OK capture that failed the sanity limits (skipped, never indexed)."""
+
+    session_dir: Path
+    capture_index: int
+    reason: str  # "non_finite", "outside_crop" or "point_count"
+    detail: str
+
+    def describe(self) -> str:
+        return f"capture {self.capture_index} damaged ({self.reason}): {self.detail}"
+
+
+DAMAGE_NON_FINITE = "non_finite"
+DAMAGE_OUTSIDE_CROP = "outside_crop"
+
+
+def check_capture(points_m: NDArray[np.floating], rig: RigGeometry,
+                  margin_m: float = 1e-3) -> tuple[str, str] | None:
+    """(reason, detail) if a cloud cannot be what the rig recorded, else None.
+
+    The daemon keeps only points with every coordinate within ``crop_half_extent_m`` of
+    the object centre (camera frame); a finite cloud outside that box (plus
+    ``margin_m``) is damage, as is any NaN or infinity.
+    """
+    pts = np.asarray(points_m)
+    if pts.size == 0:
+        return None
+    finite = np.isfinite(pts).all(axis=1)
+    if not finite.all():
+        n = int((~finite).sum())
+        return DAMAGE_NON_FINITE, f"{n} of {len(pts)} points have non-finite coordinates"
+    centre = rig.object_centre_camera_m()
+    reach = float(np.abs(pts.astype(np.float64) - centre).max())
+    limit = float(rig.crop_half_extent_m) + margin_m
+    if reach > limit:
+        return DAMAGE_OUTSIDE_CROP, (f"a point lies {reach:.4g} m from the object centre, "
+                                     "outside the rig's crop box of "
+                                     f"+-{rig.crop_half_extent_m:g} m")
+    return None
+
+
+@dataclass(frozen=True)
 class SessionSummary:
     """What one session contributed, and what was skipped."""
 
@@ -101,17 +152,22 @@ class SessionSummary:
     session_dir: Path
     rig: RigGeometry
     n_captures: int  # complete captures read (OK and FAILED)
-    n_ok: int
+    n_ok: int  # complete OK captures that passed the sanity limits
     n_failed: int
     n_too_small: int  # OK captures with fewer than min_points points
     n_incomplete: int  # partial captures skipped by the reader (torn writes)
     n_duplicates: int  # later complete copies of an index, skipped
     damaged_segments: tuple[Path, ...] = ()
     skipped: tuple[str, ...] = ()  # human-readable details
+    damaged: tuple[DamagedCapture, ...] = ()  # OK captures that failed the sanity limits
+
+    @property
+    def n_damaged(self) -> int:
+        return len(self.damaged)
 
     @property
     def n_skipped(self) -> int:
-        return self.n_incomplete + self.n_duplicates
+        return self.n_incomplete + self.n_duplicates + self.n_damaged
 
 
 @dataclass(frozen=True)
@@ -163,7 +219,7 @@ class ViewIndex:
         if failed:
             text += f"; {failed} failed poses"
         if self.n_skipped:
-            text += f"; {self.n_skipped} captures skipped (torn or duplicate)"
+            text += f"; {self.n_skipped} captures skipped (torn, damaged or duplicate)"
         return text
 
 
@@ -243,6 +299,7 @@ def _ingest_session(state: _ObjectState, session_dir: Path, cfg: IngestConfig, b
     # its cloud alive for the whole session).
     pending: list[int] = []
     errors: list[str] = []
+    damaged: list[DamagedCapture] = []
     try:
         for n_captures, c in enumerate(reader.captures(load_depth=False, dedupe=True), 1):
             _hash_capture(state.hasher, c)
@@ -251,6 +308,11 @@ def _ingest_session(state: _ObjectState, session_dir: Path, cfg: IngestConfig, b
                 update(1)
             if not c.ok:
                 n_failed += 1
+                continue
+            bad = check_capture(c.points_m, rig, cfg.crop_margin_m)
+            if bad is not None:
+                damaged.append(DamagedCapture(session_dir, c.index, *bad))
+                log.warning("%s: %s", session_dir, damaged[-1].describe())
                 continue
             if len(c.points_m) < max(cfg.min_points, 1):
                 n_small += 1
@@ -292,9 +354,9 @@ def _ingest_session(state: _ObjectState, session_dir: Path, cfg: IngestConfig, b
                 r, location=CloudLocation(session_dir, segments[k], r.capture_index)
             )
     report = reader.report if not errors else None  # final: the pass ran to the end
-    skipped = list(errors)
+    skipped = list(errors) + [d.describe() for d in damaged]
     n_incomplete = n_dup = 0
-    damaged: tuple[Path, ...] = ()
+    damaged_segs: tuple[Path, ...] = ()
     if report is not None:
         for inc in report.incomplete_captures:
             n_incomplete += 1
@@ -312,20 +374,21 @@ def _ingest_session(state: _ObjectState, session_dir: Path, cfg: IngestConfig, b
             for u in seg.undecodable:
                 skipped.append(f"{u.path.name}: capture {u.index} undecodable ({u.reason})")
                 n_incomplete += 1
-        damaged = tuple(report.damaged_segments)
+        damaged_segs = tuple(report.damaged_segments)
         skipped.extend(d.describe() for d in report.damage)
     summary = SessionSummary(
         session_id=meta.session_id,
         session_dir=session_dir,
         rig=rig,
         n_captures=n_captures,
-        n_ok=n_captures - n_failed,
+        n_ok=n_captures - n_failed - len(damaged),
         n_failed=n_failed,
         n_too_small=n_small,
         n_incomplete=n_incomplete,
         n_duplicates=n_dup,
-        damaged_segments=damaged,
+        damaged_segments=damaged_segs,
         skipped=tuple(skipped),
+        damaged=tuple(damaged),
     )
     if summary.n_skipped or errors:
         log.warning(
