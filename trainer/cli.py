@@ -23,9 +23,9 @@ def main() -> None:
 
 
 def _register() -> None:
-    from trainer import cli_policy, cli_topology, cli_tur
+    from trainer import cli_explore, cli_policy, cli_topology, cli_tur
 
-    for module in (cli_tur, cli_topology, cli_policy):
+    for module in (cli_tur, cli_topology, cli_policy, cli_explore):
         module.register(main)
 
 
