@@ -2,13 +2,21 @@
 
 One file configures both the real D415 and the simulated one, because both feed the
 same post-processing and cropping code (:mod:`daemon.camera.processing`). Every key is
-checked: an unknown key, a wrong type or an out-of-range value raises
-:class:`daemon.errors.ConfigError` naming the file, the table, the key and the range.
+checked: an unknown key, a wrong type, a non-finite number or a value outside its range
+raises :class:`daemon.errors.ConfigError` naming the file, the table, the key, the value
+and the range. The ranges are data (``firmware_config/camera/limits.toml``, each with its
+reason); every field of every table has one. On top of the ranges,
+:func:`check_visibility` refuses combinations that would blind the camera (every capture
+empty): a depth unit whose deepest value is nearer than the crop box, a crop box the
+simulated camera cannot see (principal point, focal length, nearest stereo depth), a
+frame timeout shorter than one frame period, an exposure longer than one.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
+import math
 import tomllib
 import types
 import typing
@@ -18,27 +26,102 @@ from typing import Any, ClassVar
 
 from daemon.errors import ConfigError
 from firmware_config import CONFIG_DIR
+from recordings.rig import RigGeometry
 
 DEFAULT_CONFIG_PATH = CONFIG_DIR / "camera" / "d415.toml"
+LIMITS_PATH = CONFIG_DIR / "camera" / "limits.toml"
+Z16_MAX = 65535  # the deepest z16 value
+SQRT3 = math.sqrt(3.0)
 
-Range = tuple[float, float]
+
+@dataclass(frozen=True)
+class Limit:
+    """The allowed values of one config key (from limits.toml)."""
+
+    key: str  # as written in the file: "[table] key"
+    why: str
+    low: float | None = None
+    high: float | None = None
+    values: tuple[Any, ...] = ()
+    min_length: int | None = None
+    max_length: int | None = None
+
+    def describe(self) -> str:
+        if self.values:
+            return "one of " + ", ".join(str(v) for v in self.values)
+        if self.min_length is not None:
+            return f"{self.min_length}..{self.max_length} characters"
+        return f"{self.low:g}..{self.high:g}"
+
+    def check(self, value: Any) -> None:
+        """Raise ConfigError naming the key and value unless ``value`` is allowed."""
+        bad = ""
+        if isinstance(value, float) and not math.isfinite(value):
+            bad = "is not a finite number"
+        elif self.values:
+            if value not in self.values:
+                bad = f"is not {self.describe()}"
+        elif self.min_length is not None:
+            if not isinstance(value, str) or not (
+                    self.min_length <= len(value) <= (self.max_length or len(value))):
+                bad = f"must be {self.describe()}"
+        elif (self.low is not None and self.high is not None
+              and not self.low <= value <= self.high):
+            bad = f"is out of range {self.describe()}"
+        if bad:
+            raise ConfigError(f"{self.key} = {value!r} {bad} ({self.why})")
+
+
+@functools.cache
+def limits() -> dict[str, dict[str, Limit]]:
+    """limits.toml: table name ("" for the top level) -> key -> Limit."""
+    data = tomllib.loads(LIMITS_PATH.read_text(encoding="utf-8"))
+    out: dict[str, dict[str, Limit]] = {}
+
+    def walk(table: dict[str, Any], name: str) -> None:
+        for key, spec in table.items():
+            if isinstance(spec, dict) and "why" in spec:
+                where = f"[{name}] {key}" if name else key
+                out.setdefault(name, {})[key] = Limit(
+                    key=where, why=str(spec["why"]), low=spec.get("min"), high=spec.get("max"),
+                    values=tuple(spec.get("values", ())), min_length=spec.get("min_length"),
+                    max_length=spec.get("max_length"))
+            elif isinstance(spec, dict):
+                walk(spec, f"{name}.{key}" if name else key)
+            else:  # pragma: no cover - a malformed shipped file
+                raise ConfigError(f"{LIMITS_PATH}: [{name}] {key} has no 'why'")
+
+    walk(data, "")
+    return out
 
 
 class _Checked:
-    """Mixin: validate numeric fields against ``_RANGES`` after construction."""
+    """Mixin: validate every plain field against limits.toml after construction.
 
-    _RANGES: ClassVar[dict[str, Range]] = {}
-    _CHOICES: ClassVar[dict[str, tuple[str, ...]]] = {}
+    ``_TABLE`` names the dataclass's table in the config file; ``_KEYS`` maps a field to
+    its key when they differ (``crop_half_extent_m`` is ``[crop] half_extent_m``). Nested
+    tables, booleans and paths are checked by type when the file is read.
+    """
+
+    _TABLE: ClassVar[str] = ""
+    _KEYS: ClassVar[dict[str, tuple[str, str]]] = {}
+
+    @classmethod
+    def limit_for(cls, name: str) -> Limit | None:
+        table, key = cls._KEYS.get(name, (cls._TABLE, name))
+        return limits().get(table, {}).get(key)
 
     def __post_init__(self) -> None:
-        for name, (lo, hi) in self._RANGES.items():
-            value = getattr(self, name)
-            if value is not None and not lo <= value <= hi:
-                raise ConfigError(f"{name} = {value!r} is out of range {lo:g}..{hi:g}")
-        for name, choices in self._CHOICES.items():
-            value = getattr(self, name)
-            if value not in choices:
-                raise ConfigError(f"{name} = {value!r} is not one of {', '.join(choices)}")
+        for f in dataclasses.fields(self):  # type: ignore[arg-type]
+            value = getattr(self, f.name)
+            if value is None or isinstance(value, bool | Path | _Checked):
+                continue
+            limit = self.limit_for(f.name)
+            if limit is None:
+                if f.name == "source_path":
+                    continue
+                raise ConfigError(f"{LIMITS_PATH} has no range for {self._TABLE}.{f.name}")
+            limit.check(value)
 
 
 @dataclass(frozen=True)
@@ -49,9 +132,7 @@ class StreamConfig(_Checked):
     height: int = 720
     fps: int = 30
     format: str = "z16"
-    _RANGES: ClassVar[dict[str, Range]] = {"width": (64, 1920), "height": (48, 1080),
-                                           "fps": (1, 90)}
-    _CHOICES: ClassVar[dict[str, tuple[str, ...]]] = {"format": ("z16",)}
+    _TABLE: ClassVar[str] = "stream"
 
 
 @dataclass(frozen=True)
@@ -68,9 +149,7 @@ class DeviceConfig(_Checked):
     exposure_us: int | None = None  # None: auto exposure
     laser_power_mw: float | None = None  # None: as the preset leaves it
     emitter_enabled: bool = True
-    _RANGES: ClassVar[dict[str, Range]] = {"depth_units_m": (1e-6, 0.01),
-                                           "exposure_us": (1, 200000),
-                                           "laser_power_mw": (0, 360)}
+    _TABLE: ClassVar[str] = "device"
 
 
 @dataclass(frozen=True)
@@ -94,11 +173,7 @@ class CaptureConfig(_Checked):
     frame_retries: int = 3
     reconnect_budget: int = 2
     reconnect_wait_s: float = 10.0
-    _RANGES: ClassVar[dict[str, Range]] = {
-        "warmup_frames": (0, 1000), "settle_frames": (0, 100), "frames_per_capture": (1, 30),
-        "frame_timeout_ms": (10, 60000), "frame_retries": (0, 100),
-        "reconnect_budget": (0, 100), "reconnect_wait_s": (0, 600),
-    }
+    _TABLE: ClassVar[str] = "capture"
 
 
 @dataclass(frozen=True)
@@ -107,7 +182,7 @@ class DecimationConfig(_Checked):
 
     enabled: bool = False
     magnitude: int = 2
-    _RANGES: ClassVar[dict[str, Range]] = {"magnitude": (2, 8)}
+    _TABLE: ClassVar[str] = "filters.decimation"
 
 
 @dataclass(frozen=True)
@@ -119,8 +194,7 @@ class SpatialConfig(_Checked):
     smooth_alpha: float = 0.5
     smooth_delta: float = 20.0
     holes_fill: int = 0
-    _RANGES: ClassVar[dict[str, Range]] = {"magnitude": (1, 5), "smooth_alpha": (0.25, 1.0),
-                                           "smooth_delta": (1, 50), "holes_fill": (0, 5)}
+    _TABLE: ClassVar[str] = "filters.spatial"
 
 
 @dataclass(frozen=True)
@@ -131,8 +205,7 @@ class TemporalConfig(_Checked):
     smooth_alpha: float = 0.4
     smooth_delta: float = 20.0
     persistence: int = 3
-    _RANGES: ClassVar[dict[str, Range]] = {"smooth_alpha": (0.0, 1.0),
-                                           "smooth_delta": (1, 100), "persistence": (0, 8)}
+    _TABLE: ClassVar[str] = "filters.temporal"
 
 
 @dataclass(frozen=True)
@@ -141,7 +214,7 @@ class HoleFillingConfig(_Checked):
 
     enabled: bool = False
     mode: int = 1
-    _RANGES: ClassVar[dict[str, Range]] = {"mode": (0, 2)}
+    _TABLE: ClassVar[str] = "filters.hole_filling"
 
 
 @dataclass(frozen=True)
@@ -173,19 +246,14 @@ class NoiseConfig(_Checked):
     dropout_fraction: float = 0.002
     flying_pixel_fraction: float = 0.05
     flying_edge_threshold_m: float = 0.02
-    _RANGES: ClassVar[dict[str, Range]] = {
-        "baseline_m": (0.001, 1.0), "subpixel_px": (0.0, 5.0), "max_disparity_px": (1, 1024),
-        "shadow_tolerance_px": (0, 10), "grazing_start_deg": (0, 90),
-        "grazing_end_deg": (0, 90), "dropout_fraction": (0, 1),
-        "flying_pixel_fraction": (0, 1), "flying_edge_threshold_m": (0.0005, 1.0),
-    }
+    _TABLE: ClassVar[str] = "sim.noise"
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        if self.grazing_end_deg < self.grazing_start_deg:
+        if self.grazing_end_deg <= self.grazing_start_deg:
             raise ConfigError(
-                f"grazing_end_deg = {self.grazing_end_deg} is below grazing_start_deg = "
-                f"{self.grazing_start_deg}"
+                f"[sim.noise] grazing_end_deg = {self.grazing_end_deg} is not above "
+                f"grazing_start_deg = {self.grazing_start_deg}"
             )
 
 
@@ -195,8 +263,7 @@ class PoseErrorConfig(_Checked):
 
     rotation_std_deg: float = 0.3
     translation_std_m: float = 0.0005
-    _RANGES: ClassVar[dict[str, Range]] = {"rotation_std_deg": (0, 10),
-                                           "translation_std_m": (0, 0.01)}
+    _TABLE: ClassVar[str] = "sim.pose_error"
 
 
 @dataclass(frozen=True)
@@ -215,9 +282,7 @@ class SimConfig(_Checked):
     background: bool = True
     noise: NoiseConfig = field(default_factory=NoiseConfig)
     pose_error: PoseErrorConfig = field(default_factory=PoseErrorConfig)
-    _RANGES: ClassVar[dict[str, Range]] = {"fx": (10, 10000), "fy": (10, 10000),
-                                           "nominal_width": (64, 1920),
-                                           "nominal_height": (48, 1080)}
+    _TABLE: ClassVar[str] = "sim"
 
 
 @dataclass(frozen=True)
@@ -231,7 +296,9 @@ class CameraConfig(_Checked):
     crop_half_extent_m: float | None = None
     sim: SimConfig = field(default_factory=SimConfig)
     source_path: Path | None = None
-    _RANGES: ClassVar[dict[str, Range]] = {"crop_half_extent_m": (0.005, 2.0)}
+    _TABLE: ClassVar[str] = ""
+    _KEYS: ClassVar[dict[str, tuple[str, str]]] = {
+        "crop_half_extent_m": ("crop", "half_extent_m")}
 
     def crop_half_extent(self, rig_half_extent_m: float) -> float:
         """The crop half-extent in metres: this config's, else the rig's."""
@@ -243,8 +310,69 @@ class CameraConfig(_Checked):
 # ----------------------------------------------------------------------------- loading
 
 
-def load_camera_config(path: Path | None = None) -> CameraConfig:
-    """Load and validate a camera TOML (default: the shipped ``camera/d415.toml``)."""
+def check_visibility(cfg: CameraConfig, geometry: RigGeometry | None = None) -> None:
+    """Refuse settings that would blind the camera at the rig's geometry (``geometry``:
+    the default rig): every capture would be recorded with no points. Raises ConfigError
+    naming the key and value and what they contradict (run by :func:`load_camera_config`)."""
+    geometry = geometry or RigGeometry()
+    src = f"{cfg.source_path}: " if cfg.source_path is not None else ""
+    half = cfg.crop_half_extent(geometry.crop_half_extent_m)
+    cx, cy, cz = (float(v) for v in geometry.object_centre_camera_m())
+    far_m = cz + half
+    units = cfg.device.depth_units_m
+    if Z16_MAX * units < far_m:
+        raise ConfigError(
+            f"{src}[device] depth_units_m = {units!r}: the deepest z16 value ({Z16_MAX} units) "
+            f"is {Z16_MAX * units:.3f} m, nearer than the far side of the crop box "
+            f"({far_m:.3f} m from the camera): every capture would be empty; use at least "
+            f"{far_m / Z16_MAX:.3g}")
+    fps = cfg.stream.fps
+    period_ms = 1000.0 / fps
+    if cfg.capture.frame_timeout_ms < period_ms:
+        raise ConfigError(
+            f"{src}[capture] frame_timeout_ms = {cfg.capture.frame_timeout_ms}: shorter than "
+            f"one frame period at {fps} fps ({period_ms:.1f} ms): every wait would time out")
+    exposure = cfg.device.exposure_us
+    if exposure is not None and exposure > 1e6 / fps:
+        raise ConfigError(
+            f"{src}[device] exposure_us = {exposure}: longer than one frame period at {fps} "
+            f"fps ({1e6 / fps:.0f} us)")
+    sim = cfg.sim
+    for key, value, size in (("ppx", sim.ppx, sim.nominal_width),
+                             ("ppy", sim.ppy, sim.nominal_height)):
+        if value > size - 1:
+            raise ConfigError(f"{src}[sim] {key} = {value!r}: outside the nominal image "
+                              f"(0..{size - 1} pixels)")
+    st = cfg.stream
+    kx, ky = st.width / sim.nominal_width, st.height / sim.nominal_height
+    fx, fy = sim.fx * kx, sim.fy * ky
+    u = (sim.ppx + 0.5) * kx - 0.5 + fx * cx / cz
+    v = (sim.ppy + 0.5) * ky - 0.5 + fy * cy / cz
+    if not (0 <= u <= st.width - 1 and 0 <= v <= st.height - 1):
+        raise ConfigError(
+            f"{src}[sim] ppx = {sim.ppx!r}, ppy = {sim.ppy!r}: the object centre projects to "
+            f"pixel ({u:.0f}, {v:.0f}), outside the {st.width}x{st.height} image: the "
+            "simulated camera would not see the object")
+    box_px = 2.0 * half * min(fx, fy) / cz
+    if box_px < 4.0:
+        raise ConfigError(
+            f"{src}[sim] fx = {sim.fx!r}, fy = {sim.fy!r}: the crop box spans {box_px:.1f} "
+            "pixels of the image: the simulated camera would see nothing of the object")
+    noise = sim.noise
+    if noise.enabled:
+        nearest_m = fx * noise.baseline_m / noise.max_disparity_px
+        if nearest_m >= far_m:
+            raise ConfigError(
+                f"{src}[sim.noise] max_disparity_px = {noise.max_disparity_px!r}, baseline_m = "
+                f"{noise.baseline_m!r}: the nearest depth the stereo model measures is "
+                f"{nearest_m:.2f} m, beyond the crop box ({far_m:.2f} m): every pixel would "
+                "drop out")
+
+
+def load_camera_config(path: Path | None = None,
+                       geometry: RigGeometry | None = None) -> CameraConfig:
+    """Load and validate a camera TOML (default: the shipped ``camera/d415.toml``),
+    including :func:`check_visibility` at ``geometry`` (default: the reference rig)."""
     path = Path(path) if path is not None else DEFAULT_CONFIG_PATH
     try:
         data = tomllib.loads(path.read_text(encoding="utf-8"))
@@ -269,7 +397,9 @@ def load_camera_config(path: Path | None = None) -> CameraConfig:
         cfg = dataclasses.replace(cfg, device=dataclasses.replace(cfg.device, preset_file=preset))
     if cfg.device.preset_file is not None and not cfg.device.preset_file.exists():
         raise ConfigError(f"{path}: [device] preset_file {cfg.device.preset_file} does not exist")
-    return dataclasses.replace(cfg, source_path=path)
+    cfg = dataclasses.replace(cfg, source_path=path)
+    check_visibility(cfg, geometry)
+    return cfg
 
 
 _T = typing.TypeVar("_T")
@@ -293,12 +423,14 @@ def _build(cls: type[_T], data: Any, path: Path, table: str) -> _T:
         kwargs[name] = _convert(hints[name], value, path, table, name)
     try:
         return cls(**kwargs)
-    except ConfigError as exc:
-        raise ConfigError(f"{path}: {where} {exc}") from exc
+    except ConfigError as exc:  # the message names the table and key
+        raise ConfigError(f"{path}: {exc}") from exc
 
 
 def _convert(hint: Any, value: Any, path: Path, table: str, name: str) -> Any:
     where = f"[{table}] {name}" if table else name
+    if not table and name == "crop_half_extent_m":
+        where = "[crop] half_extent_m"
     args = typing.get_args(hint)
     if typing.get_origin(hint) in (types.UnionType, typing.Union):
         inner = [a for a in args if a is not type(None)]
@@ -320,6 +452,8 @@ def _convert(hint: Any, value: Any, path: Path, table: str, name: str) -> Any:
     if hint is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise ConfigError(f"{path}: {where} must be a number, got {value!r}")
+        if not math.isfinite(value):
+            raise ConfigError(f"{path}: {where} = {value!r} is not a finite number")
         return float(value)
     if hint is str:
         if not isinstance(value, str):

@@ -68,10 +68,10 @@ def test_partial_file_keeps_defaults(tmp_path: Path) -> None:
     ("[stream]\nformat = \"rgb8\"\n", "not one of z16"),
     ("[capture]\nframe_timeout_ms = 1.5\n", "must be an integer"),
     ("[filters]\ndisparity_domain = 1\n", "must be true or false"),
-    ("[crop]\nhalf_extent_m = 5.0\n", "crop_half_extent_m = 5.0 is out of range"),
+    ("[crop]\nhalf_extent_m = 5.0\n", r"\[crop\] half_extent_m = 5.0 is out of range"),
     ("[crop]\ncentre = 1\n", r"unknown key\(s\) in \[crop\]"),
     ("[device]\npreset_file = \"missing.json\"\n", "preset_file .*missing.json does not exist"),
-    ("[sim.noise]\ngrazing_start_deg = 80.0\ngrazing_end_deg = 70.0\n", "below"),
+    ("[sim.noise]\ngrazing_start_deg = 80.0\ngrazing_end_deg = 70.0\n", "not above"),
     ("not toml at all [", "not valid TOML"),
 ])
 def test_bad_values_name_file_table_key_and_range(tmp_path: Path, text: str,
@@ -126,3 +126,76 @@ def test_bad_presets(tmp_path: Path, data: object, match: str) -> None:
     path.write_text(json.dumps(data))
     with pytest.raises(ConfigError, match=match):
         load_preset(path)
+
+
+# ------------------------------------------------------------------ blinding configs (19.7)
+BLINDING = [
+    # key and value in the message; the reason it is refused
+    ("[device]\ndepth_units_m = 1e-6\n", r"\[device\] depth_units_m = 1e-06 is out of range"),
+    ("[device]\ndepth_units_m = 1e-5\n", r"\[device\] depth_units_m = 1e-05: the deepest z16 "
+                                         r"value .* nearer than the far side of the crop box"),
+    ("[device]\ndepth_units_m = 0.01\n", r"depth_units_m = 0.01 is out of range"),
+    ("[device]\ndepth_units_m = nan\n", r"\[device\] depth_units_m = nan is not a finite"),
+    ("[device]\nexposure_us = 1\n", r"\[device\] exposure_us = 1 is out of range"),
+    ("[device]\nexposure_us = 100000\n", r"exposure_us = 100000: longer than one frame"),
+    ("[crop]\nhalf_extent_m = 0.005\n", r"\[crop\] half_extent_m = 0.005 is out of range"),
+    ("[crop]\nhalf_extent_m = inf\n", r"\[crop\] half_extent_m = inf is not a finite"),
+    ("[sim]\nppx = 1e9\n", r"\[sim\] ppx = 1000000000.0 is out of range"),
+    ("[sim]\nppx = nan\n", r"\[sim\] ppx = nan is not a finite number"),
+    ("[sim]\nppy = -inf\n", r"\[sim\] ppy = -inf is not a finite number"),
+    ("[sim]\nppx = 1500.0\n", r"\[sim\] ppx = 1500.0: outside the nominal image"),
+    ("[sim]\nppx = 1279.0\nfx = 9000.0\n", r"object centre projects to pixel .* outside"),
+    ("[sim]\nfx = 1.0\n", r"\[sim\] fx = 1.0 is out of range"),
+    ("[sim]\nserial = \"\"\n", r"\[sim\] serial = '' must be 1..64 characters"),
+    ("[sim.noise]\nmax_disparity_px = 16.0\nbaseline_m = 0.2\n",
+     r"nearest depth the stereo model measures is 11.50 m"),
+    ("[sim.noise]\ndropout_fraction = 1.0\n", r"dropout_fraction = 1.0 is out of range 0..0.5"),
+    ("[sim.noise]\ngrazing_start_deg = 0.0\n", r"grazing_start_deg = 0.0 is out of range"),
+    ("[sim.noise]\nbaseline_m = nan\n", r"baseline_m = nan is not a finite"),
+    ("[capture]\nframe_timeout_ms = 20\n", r"\[capture\] frame_timeout_ms = 20: shorter than "
+                                           r"one frame period at 30 fps"),
+    ("[stream]\nfps = 1\n", r"\[stream\] fps = 1 is not one of 6, 15, 30, 60, 90"),
+    ("[sim.pose_error]\nrotation_std_deg = 45.0\n", r"rotation_std_deg = 45.0 is out of range"),
+]
+
+
+@pytest.mark.parametrize(("text", "match"), BLINDING)
+def test_configs_that_blind_the_camera_are_refused_at_load(tmp_path: Path, text: str,
+                                                           match: str) -> None:
+    path = _write(tmp_path, text)
+    with pytest.raises(ConfigError, match=match) as info:
+        load_camera_config(path)
+    assert str(info.value).startswith(f"{path}: ")  # names the file first
+
+
+def test_every_field_of_every_table_has_a_range() -> None:
+    """limits.toml covers every plain field, and has no key the config does not know."""
+    import dataclasses
+
+    from daemon.camera import config as cc
+
+    checked = [c for c in vars(cc).values()
+               if isinstance(c, type) and issubclass(c, cc._Checked) and c is not cc._Checked]
+    known: set[tuple[str, str]] = set()
+    for cls in checked:
+        for f in dataclasses.fields(cls):  # type: ignore[arg-type]
+            hint = str(f.type)
+            if f.name == "source_path" or "Config" in hint or hint in ("bool", "Path | None"):
+                continue
+            limit = cls.limit_for(f.name)
+            assert limit is not None, f"{cls.__name__}.{f.name} has no range"
+            known.add(tuple(cls._KEYS.get(f.name, (cls._TABLE, f.name))))  # type: ignore[arg-type]
+    listed = {(t, k) for t, keys in cc.limits().items() for k in keys}
+    assert listed == known
+
+
+def test_visibility_follows_the_rig_geometry(tmp_path: Path) -> None:
+    from daemon.camera.config import check_visibility
+
+    cfg = load_camera_config(_write(tmp_path, "[device]\ndepth_units_m = 1.2e-5\n"))
+    assert cfg.device.depth_units_m == 1.2e-5  # 0.79 m reaches the reference rig's box
+    far = RigGeometry(camera_to_rig_translation_m=(0.011, 0.0, 0.9))
+    with pytest.raises(ConfigError, match=r"depth_units_m = 1\.2e-05"):
+        check_visibility(cfg, far)
+    with pytest.raises(ConfigError, match=r"depth_units_m = 1\.2e-05"):
+        load_camera_config(cfg.source_path, far)
