@@ -7,27 +7,19 @@ and :mod:`trainer.policy.predict`.
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
 
 import click
 import numpy as np
 
-from recordings.errors import RecordingError
-from trainer.errors import TrainerError
+from trainer.cli_errors import FiniteFloat, user_errors
 
 _T = TypeVar("_T")
 
 
-@contextmanager
-def _user_errors() -> Iterator[None]:
-    """Trainer and recording errors become one-line CLI errors (no traceback)."""
-    try:
-        yield
-    except (TrainerError, RecordingError) as exc:
-        raise click.ClickException(str(exc)) from exc
+_user_errors = user_errors  # trainer/recording errors: one line, exit 2 for bad input
 
 
 def _csv(value: str | None) -> tuple[str, ...] | None:
@@ -71,14 +63,14 @@ def _train_options(f: Callable[..., Any]) -> Callable[..., Any]:
         click.option("--test-batches", type=int, default=None,
                      help="Test batches per cycle, epsilon = 0 [512]."),
         click.option("--batch-size", type=int, default=None, help="States per batch [64]."),
-        click.option("--lr", "learning_rate", type=float, default=None,
+        click.option("--lr", "learning_rate", type=FiniteFloat(), default=None,
                      help="Adam learning rate [1e-3]."),
-        click.option("--weight-decay", type=float, default=None,
+        click.option("--weight-decay", type=FiniteFloat(), default=None,
                      help="L2 regularisation (Adam weight decay) [1e-4]."),
         click.option("--hidden", type=str, default=None,
                      help="Hidden layer sizes, comma-separated [64,128]."),
-        click.option("--dropout", type=float, default=None, help="Dropout rate [0.2]."),
-        click.option("--alpha", type=float, default=None,
+        click.option("--dropout", type=FiniteFloat(), default=None, help="Dropout rate [0.2]."),
+        click.option("--alpha", type=FiniteFloat(), default=None,
                      help="Weight of beta1 against beta0 in the value V [0.15]."),
         click.option("--seed", type=int, default=None, help="Seed of every RNG [0]."),
         click.option("--threads", "num_threads", type=int, default=None,
@@ -88,15 +80,15 @@ def _train_options(f: Callable[..., Any]) -> Callable[..., Any]:
         click.option("--heldout-objects", type=str, default=None,
                      help="Comma-separated objects kept out of training (evaluated as "
                           "held-out objects)."),
-        click.option("--heldout-view-fraction", type=float, default=None,
+        click.option("--heldout-view-fraction", type=FiniteFloat(), default=None,
                      help="Fraction of each training object's initial views held out [0.2]."),
         click.option("--test-on", type=click.Choice(["heldout_views", "train"]), default=None,
                      help="States of the per-cycle test batches [heldout_views]."),
-        click.option("--epsilon-start", type=float, default=None,
+        click.option("--epsilon-start", type=FiniteFloat(), default=None,
                      help="Online mode: initial epsilon [1]."),
-        click.option("--epsilon-end", type=float, default=None,
+        click.option("--epsilon-end", type=FiniteFloat(), default=None,
                      help="Online mode: final epsilon [0]."),
-        click.option("--epsilon-decay-fraction", type=float, default=None,
+        click.option("--epsilon-decay-fraction", type=FiniteFloat(), default=None,
                      help="Online mode: share of all training batches over which epsilon "
                           "decays [0.8]."),
         click.option("--epsilon-schedule", type=click.Choice(["linear", "exponential"]),
@@ -198,13 +190,13 @@ def train_cmd(**kw: Any) -> None:
               help="Comma-separated: train, heldout_views, heldout_objects [all].")
 @click.option("--baselines", type=str, default=None,
               help="Comma-separated: random, best_fixed, offset, new_surface [all].")
-@click.option("--offset-yaw-deg", type=float, default=None,
+@click.option("--offset-yaw-deg", type=FiniteFloat(), default=None,
               help="Offset baseline: yaw offset from the initial view [180].")
-@click.option("--offset-pitch-deg", type=float, default=None,
+@click.option("--offset-pitch-deg", type=FiniteFloat(), default=None,
               help="Offset baseline: pitch offset from the initial view [0].")
-@click.option("--new-surface-distance", "new_surface_distance_m", type=float, default=None,
+@click.option("--new-surface-distance", "new_surface_distance_m", type=FiniteFloat(), default=None,
               help="New-surface baseline: a point is new farther than this, m [0.002].")
-@click.option("--coverage-voxel", "coverage_voxel_m", type=float, default=None,
+@click.option("--coverage-voxel", "coverage_voxel_m", type=FiniteFloat(), default=None,
               help="Coverage gain: voxel size of the surface, m [0.005].")
 @click.option("--top-k", type=int, default=None, help="k of the top-k hit rate [5].")
 @click.option("--max-states", "max_states_per_split", type=int, default=None,
@@ -253,9 +245,9 @@ def eval_cmd(model: Path, as_json: bool, quiet: bool, **kw: Any) -> None:
               help="Checkpoint from `nbv-train train`.")
 @click.option("--cloud", type=click.Path(path_type=Path), default=None,
               help="Initial view (.ply, .pcd or .npy, metres; its frame: --frame).")
-@click.option("--yaw", "yaw_ticks", type=float, default=None,
+@click.option("--yaw", "yaw_ticks", type=FiniteFloat(), default=None,
               help="Yaw of the initial view, motor ticks (with --cloud).")
-@click.option("--pitch", "pitch_ticks", type=float, default=None,
+@click.option("--pitch", "pitch_ticks", type=FiniteFloat(), default=None,
               help="Pitch of the initial view, motor ticks (with --cloud).")
 @click.option("--recording", type=click.Path(path_type=Path), default=None,
               help="Take the initial view from this recording instead (a session "

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+import math
 import time
 from pathlib import Path
 from typing import Any
@@ -11,7 +12,7 @@ from typing import Any
 import click
 import numpy as np
 
-from recordings.errors import RecordingError
+from trainer.cli_errors import FiniteFloat, user_errors
 from trainer.cli_tur import view_store_config, view_store_options
 from trainer.errors import TrainerError
 
@@ -23,6 +24,8 @@ def _parse_radii(text: str) -> tuple[float, ...]:
         radii = tuple(float(t) for t in text.replace(" ", ",").split(",") if t)
     except ValueError as exc:
         raise click.BadParameter(f"expected comma-separated metres, got {text!r}") from exc
+    if not all(math.isfinite(r) for r in radii):
+        raise click.BadParameter(f"radii must be finite numbers of metres, got {text!r}")
     from trainer.topology.edges import check_radii
 
     try:
@@ -50,12 +53,12 @@ radii_option = click.option(
 @click.option(
     "--voxel",
     "voxel_m",
-    type=click.FloatRange(min=0.0, min_open=True),
+    type=FiniteFloat(0.0, lo_open=True),
     default=None,
     help="Voxel-filter the cloud first (metres; grid anchored at the origin, as the view "
     "store's) [default: the cloud as given].",
 )
-@click.option("--alpha", type=click.FloatRange(0.0, 1.0), default=0.15, show_default=True,
+@click.option("--alpha", type=FiniteFloat(0.0, 1.0), default=0.15, show_default=True,
               help="Weight of beta1 in V = a*sum(beta1) - (1-a)*sum(beta0).")
 @click.option("--json", "as_json", is_flag=True, help="One JSON object on stdout.")
 def betti_command(
@@ -70,12 +73,10 @@ def betti_command(
     from trainer.hashtable.tasks import warm_up
     from trainer.topology import compute_betti, topological_value
 
-    try:
+    with user_errors():
         pts = read_cloud(cloud)
-    except TrainerError as exc:
-        raise click.ClickException(str(exc)) from exc
     n_read = int(pts.shape[0]) if pts.ndim >= 1 else 0
-    try:
+    with user_errors(f"{cloud}: "):
         if voxel_m is not None:
             from trainer.topology.edges import as_points
             from trainer.tur.union import voxel_filter
@@ -86,8 +87,6 @@ def betti_command(
         b = compute_betti(pts, radii)
         dt = time.perf_counter() - t0
         value = topological_value(b, alpha)
-    except TrainerError as exc:
-        raise click.ClickException(f"{cloud}: {exc}") from exc
     if as_json:
         click.echo(
             json.dumps(
@@ -185,7 +184,7 @@ def hash_command(
 
     names = tuple(n for item in objects for n in item.split(",") if n) or None
     store_cfg = view_store_config(recordings, names, progress=not no_progress, **store_opts)
-    try:
+    with user_errors():
         report = build_views(store_cfg)
         for b in report.objects:
             if b.status != "current":
@@ -205,8 +204,6 @@ def hash_command(
             view_cache_mb=view_cache_mb,
         )
         summary = run(cfg)
-    except (TrainerError, RecordingError) as exc:
-        raise click.ClickException(str(exc)) from exc
     click.echo(summary.text())
 
 

@@ -14,8 +14,7 @@ from typing import Any, TypeVar
 
 import click
 
-from recordings.errors import RecordingError
-from trainer.errors import TrainerError
+from trainer.cli_errors import FiniteFloat, user_errors
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -47,7 +46,7 @@ def view_store_options(func: F) -> F:
         ),
         click.option(
             "--voxel-m",
-            type=click.FloatRange(min=0.0),
+            type=FiniteFloat(0.0),
             default=None,
             help="Voxel filter of each registered view, metres; 0 = off [default: 0.0005].",
         ),
@@ -100,10 +99,10 @@ def view_store_config(
 
 
 def _user_errors(fn: Callable[[], Any]) -> Any:
-    try:
+    """``fn()``; trainer, recording and OS errors become one-line messages (exit 2 for
+    bad input, see :mod:`trainer.cli_errors`)."""
+    with user_errors():
         return fn()
-    except (TrainerError, RecordingError) as exc:
-        raise click.ClickException(str(exc)) from exc
 
 
 recordings_option = click.option(
@@ -256,10 +255,8 @@ def views_show(store_dir: Path, objects: tuple[str, ...], as_json: bool) -> None
 
     store = _user_errors(lambda: ViewStore.open(store_dir))
     names = list(objects) or store.objects
-    try:
+    with user_errors():
         entries = [store.entry(n) for n in names]
-    except TrainerError as exc:
-        raise click.ClickException(str(exc)) from exc
     if as_json:
         click.echo(
             json.dumps(

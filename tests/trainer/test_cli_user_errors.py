@@ -82,7 +82,7 @@ def test_read_cloud_formats_and_errors(tmp_path: Path) -> None:
 def test_betti_cloud_errors_are_messages(tmp_path: Path) -> None:
     for path, msg in _bad_clouds(tmp_path):
         code, out = invoke("betti", str(path))
-        assert code == 1, (path.name, out)
+        assert code == 2, (path.name, out)
         assert msg in out and str(path) in out, (path.name, out)
         assert "Traceback" not in out and "Aborted" not in out
 
@@ -95,7 +95,7 @@ def test_predict_cloud_and_model_errors_are_messages(tmp_path: Path) -> None:
     cloud.write_bytes(b"")
     code, out = invoke("predict", "--model", str(bad_model), "--cloud", str(cloud),
                        "--yaw", "2048", "--pitch", "2048")
-    assert code == 1, out
+    assert code == 2, out
     assert f"{bad_model} is not a topo-nbv policy checkpoint (not a torch checkpoint file)" in out
     assert "Traceback" not in out
 
@@ -114,7 +114,7 @@ def test_predict_reads_clouds_with_the_shared_reader(
     for path, msg in _bad_clouds(tmp_path):
         code, out = invoke("predict", "--model", str(model), "--cloud", str(path),
                            "--yaw", "2048", "--pitch", "2048")
-        assert code == 1 and msg in out and str(path) in out, (path.name, out)
+        assert code == 2 and msg in out and str(path) in out, (path.name, out)
         assert "Traceback" not in out
 
 
@@ -122,7 +122,7 @@ def test_views_build_without_recordings(tmp_path: Path) -> None:
     empty = tmp_path / "rec"
     empty.mkdir()
     code, out = invoke("views", "build", "--recordings", str(empty))
-    assert code == 1, out
+    assert code == 2, out
     assert f"no recordings under {empty}" in out
     assert "<object>/<session>/segment-*.mcap" in out
     assert "is not a view store" not in out
@@ -141,7 +141,7 @@ def test_tur_view_syntax_is_checked_before_reading(
     for mode in ("global", "pairwise"):
         code, out = invoke("tur", "--recordings", str(rec), "--object", "block", "--mode", mode,
                            "--views", "3,4", "3,x", "-o", str(tmp_path / "u.ply"))
-        assert code == 1, out
+        assert code == 2, out
         assert "view '3,x': expected Y,P" in out and "Traceback" not in out
     with pytest.raises(ConfigError, match="a:x"):
         tur_run.TurRunConfig(recordings=(rec,), object_name="block", views=("a:x",),

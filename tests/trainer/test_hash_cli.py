@@ -55,9 +55,9 @@ def test_hash_fills_resumes_and_refuses_other_views(recordings: Path, tmp_path: 
     # other radii: refused
     res = CliRunner().invoke(main, ["hash", "--recordings", str(recordings), "--store",
                                     str(store), "--db", str(db), "--radii", "0.002,0.004"])
-    assert res.exit_code == 1 and "radii" in res.output and "Traceback" not in res.output
+    assert res.exit_code == 2 and "radii" in res.output and "Traceback" not in res.output
     # the store rebuilt with another voxel size: the table is refused, not mixed
     res = CliRunner().invoke(main, ["hash", "--recordings", str(recordings), "--store",
                                     str(store), "--db", str(db), "--voxel-m", "0.001",
                                     "--no-progress"])
-    assert res.exit_code == 1 and "voxel_size_m" in res.output
+    assert res.exit_code == 2 and "voxel_size_m" in res.output

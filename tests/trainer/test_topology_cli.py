@@ -51,14 +51,14 @@ def test_user_errors_are_messages_not_tracebacks(tmp_path: Path) -> None:
     bad = tmp_path / "bad.npy"
     np.save(bad, np.zeros((4, 2)))
     res = CliRunner().invoke(main, ["betti", str(bad)])
-    assert res.exit_code == 1 and "shape (N, 3)" in res.output and "Traceback" not in res.output
+    assert res.exit_code == 2 and "shape (N, 3)" in res.output and "Traceback" not in res.output
     nan = tmp_path / "nan.npy"
     np.save(nan, np.array([[0.0, np.nan, 0.0]]))
     res = CliRunner().invoke(main, ["betti", str(nan)])
-    assert res.exit_code == 1 and "non-finite" in res.output
+    assert res.exit_code == 2 and "non-finite" in res.output
     res = CliRunner().invoke(main, ["betti", str(bad), "--radii", "0.004,0.002"])
     assert res.exit_code == 2 and "increasing" in res.output
     other = tmp_path / "c.xyz"
     other.write_text("0 0 0\n")
     res = CliRunner().invoke(main, ["betti", str(other)])
-    assert res.exit_code == 1 and "unknown cloud format" in res.output
+    assert res.exit_code == 2 and "unknown cloud format" in res.output

@@ -133,10 +133,10 @@ def test_tur_pairwise_npy_and_pcd(rec: Path, tmp_path: Path) -> None:
 def test_tur_user_errors_are_clean(rec: Path, tmp_path: Path) -> None:
     base = ["tur", "--recordings", str(rec), "--object", "block", "-o", str(tmp_path / "u.ply")]
     code, text = invoke(*base, "--views", "10,5")
-    assert code == 1 and "no capture in bucket(s) 10,5 (a:105)" in text
+    assert code == 2 and "no capture in bucket(s) 10,5 (a:105)" in text
     assert "Traceback" not in text
     code, text = invoke(*base, "--views", "nonsense")
-    assert code == 1 and "expected Y,P" in text
+    assert code == 2 and "expected Y,P" in text
     code, text = invoke(
         "tur",
         "--recordings",
@@ -148,9 +148,9 @@ def test_tur_user_errors_are_clean(rec: Path, tmp_path: Path) -> None:
         "-o",
         str(tmp_path / "u.ply"),
     )
-    assert code == 1 and "'ghost'" in text
+    assert code == 2 and "'ghost'" in text
     code, text = invoke(*base[:-2], "--views", "0,3", "-o", str(tmp_path / "u.xyz"))
-    assert code == 1 and "unknown cloud format" in text
+    assert code == 2 and "unknown cloud format" in text
 
 
 def test_views_build_show_check(rec: Path, tmp_path: Path) -> None:
@@ -174,4 +174,4 @@ def test_views_build_show_check(rec: Path, tmp_path: Path) -> None:
     )
     assert code == 1 and "STALE" in text
     code, text = invoke("views", "show", "--store", str(tmp_path))
-    assert code == 1 and "not a view store" in text
+    assert code == 2 and "not a view store" in text
