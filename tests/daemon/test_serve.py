@@ -215,7 +215,7 @@ def _fuzz_lines(rng: np.random.Generator, n: int) -> list[bytes]:
             kinds.append(json.dumps({"cmd": "capture", "yaw_ticks": big,
                                      "pitch_ticks": 2000}).encode())
         elif kind == 3:  # unknown commands and arguments
-            kinds.append(json.dumps({"cmd": f"x{int(rng.integers(1e6))}"}).encode()
+            kinds.append(json.dumps({"cmd": f"x{int(rng.integers(10**6))}"}).encode()
                          if k % 20 < 10 else json.dumps({"cmd": "status", "bogus": 1}).encode())
         elif kind == 4:  # binary garbage
             data = rng.integers(0, 256, int(rng.integers(1, 300)), dtype=np.uint8).tobytes()
