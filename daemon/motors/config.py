@@ -8,6 +8,7 @@ the park pose. Errors are :class:`daemon.errors.ConfigError` naming file, key an
 from __future__ import annotations
 
 import dataclasses
+import math
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -27,6 +28,12 @@ from daemon.motors.control_table import (
 DEFAULT_RIG_CONFIG = MOTOR_CONFIG_DIR / "rig.toml"
 ROLES = ("yaw", "pitch")
 POSITION_CONTROL_MODE = 3
+#: A tolerance above this records poses far from their goal as reached (a yaw bucket of
+#: the 20 x 10 grid is 205 ticks wide).
+MAX_TOLERANCE_TICKS = 200
+#: A Temperature Limit below this trips the overheating shutdown in normal use at room
+#: temperature (the XL430 runs 10-20 degC above ambient when it holds and moves a load).
+MIN_TEMPERATURE_LIMIT_C = 60
 #: Items the rig config may not set: changing them would lose contact with the motor or
 #: break the driver's assumptions (status packets after every instruction).
 FORBIDDEN_SETTINGS = {
@@ -170,6 +177,8 @@ class _Reader:
         value = self._get(name, default if default is not None else _REQUIRED)
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise self.error(name, f"expected a number in {low}..{high}, got {value!r}")
+        if not math.isfinite(value):
+            raise self.error(name, f"{value} is not a finite number (allowed {low}..{high})")
         if not low <= float(value) <= high:
             raise self.error(name, f"{value} is outside the allowed range {low}..{high}")
         return float(value)
@@ -269,7 +278,43 @@ def _read_motor(role: str, section: _Reader) -> MotorConfig:
             "settings.min_position_limit",
             f"{lo} is above max_position_limit {hi} (allowed range 0..{hi})",
         )
+    temp = cfg.value("Temperature Limit")
+    if temp < MIN_TEMPERATURE_LIMIT_C:
+        raise motor.error(
+            "settings.temperature_limit",
+            f"{temp} is below {MIN_TEMPERATURE_LIMIT_C} degC: the motor would shut down with "
+            f"overheating in normal use (allowed {MIN_TEMPERATURE_LIMIT_C}..100)")
+    supply = round(table.nominal_supply_v * 10)
+    v_lo, v_hi = cfg.value("Min Voltage Limit"), cfg.value("Max Voltage Limit")
+    if not v_lo <= supply <= v_hi:
+        key = "settings.min_voltage_limit" if v_lo > supply else "settings.max_voltage_limit"
+        raise motor.error(
+            key,
+            f"voltage limits {v_lo / 10:g}..{v_hi / 10:g} V exclude the {table.model}'s "
+            f"nominal supply {table.nominal_supply_v:g} V: it would report an input voltage "
+            "error at once")
     return cfg
+
+
+def longest_move_s(motor: MotorConfig) -> float:
+    """Seconds the profile of ``motor`` takes from one position limit to the other
+    (velocity-based: trapezoid or triangle; time-based: Profile Velocity in ms). 0.0 when
+    the profile is unlimited (Profile Velocity 0 and no Velocity Limit)."""
+    table = motor.table
+    distance = float(motor.max_position_ticks - motor.min_position_ticks)
+    pv, pa = motor.value("Profile Velocity"), motor.value("Profile Acceleration")
+    if motor.value("Drive Mode") & 0x04:  # time-based profile
+        return pv / 1000.0
+    v_raw = min(pv, motor.value("Velocity Limit")) if pv > 0 else motor.value("Velocity Limit")
+    if v_raw <= 0 or distance <= 0:
+        return 0.0
+    v = table.velocity_ticks_per_s(v_raw)
+    if pa <= 0:
+        return distance / v
+    a = table.acceleration_ticks_per_s2(pa)
+    if distance >= v * v / a:
+        return distance / v + v / a
+    return 2.0 * math.sqrt(distance / a)
 
 
 def load_rig_config(path: Path | None = None) -> MotorRigConfig:
@@ -300,7 +345,7 @@ def load_rig_config(path: Path | None = None) -> MotorRigConfig:
     bus.finish()
 
     move = top.table("move")
-    tolerance = move.integer("tolerance_ticks", 1, 4095)
+    tolerance = move.integer("tolerance_ticks", 1, MAX_TOLERANCE_TICKS)
     timeout = move.number("timeout_s", 0.01, 600.0)
     poll = move.number("poll_interval_s", 0.0, 1.0, default=0.01)
     policy = move.string("on_timeout", default="raise", choices=("raise", "return"))
@@ -334,6 +379,14 @@ def load_rig_config(path: Path | None = None) -> MotorRigConfig:
         reboot_wait_s=reboot_wait,
     )
     _check_rig(cfg)
+    for m in cfg.motors:
+        need = longest_move_s(m)
+        if need > cfg.move_timeout_s:
+            raise ConfigError(
+                f"{path}: key 'move.timeout_s': {cfg.move_timeout_s:g} s is shorter than the "
+                f"{m.role} motor's longest move ({need:.1f} s from {m.min_position_ticks} to "
+                f"{m.max_position_ticks} ticks at its profile velocity/acceleration): such "
+                "moves would always time out")
     return cfg
 
 
@@ -352,5 +405,14 @@ def _check_rig(cfg: MotorRigConfig) -> None:
                 f"{where}: key 'park.{motor.role}_ticks': {ticks} is outside the "
                 f"{motor.role} position limits {lo}..{hi}"
             )
+    if cfg.move_poll_interval_s > cfg.move_timeout_s:
+        raise ConfigError(
+            f"{where}: key 'move.poll_interval_s': {cfg.move_poll_interval_s:g} s is longer "
+            f"than move.timeout_s {cfg.move_timeout_s:g} s")
+    for name in ("move_timeout_s", "move_poll_interval_s", "retry_backoff_s",
+                 "latency_timer_ms", "reboot_wait_s"):
+        value = getattr(cfg, name)
+        if not math.isfinite(value):
+            raise ConfigError(f"{where}: {name} = {value!r} is not a finite number")
     if cfg.move_timeout_policy not in ("raise", "return"):
         raise ConfigError(f"{where}: key 'move.on_timeout': must be 'raise' or 'return'")

@@ -127,7 +127,22 @@ def test_hardware_status_decodes_every_bit_including_overload() -> None:
         ("tolerance_ticks = 20", "tolerance_ticks = 20\ntolerence = 3", r"unknown key.*tolerence"),
         ("baud_rate = 57600", "baud_rate = 56000", r"bus\.baud_rate.*56000"),
         ("timeout_s = 12.0", 'timeout_s = "long"', r"move\.timeout_s.*expected a number"),
-        ("tolerance_ticks = 20", "tolerance_ticks = 0", r"move\.tolerance_ticks.*1\.\.4095"),
+        ("tolerance_ticks = 20", "tolerance_ticks = 0", r"move\.tolerance_ticks.*1\.\.200"),
+        # values the firmware takes but that make the rig unusable (issue 19.7)
+        ("tolerance_ticks = 20", "tolerance_ticks = 900", r"move\.tolerance_ticks.*900.*1\.\.200"),
+        ("timeout_s = 12.0", "timeout_s = nan", r"move\.timeout_s.*nan is not a finite"),
+        ("timeout_s = 12.0", "timeout_s = inf", r"move\.timeout_s.*inf is not a finite"),
+        ("retry_backoff_s = 0.01", "retry_backoff_s = -inf", r"retry_backoff_s.*not a finite"),
+        ("timeout_s = 12.0", "timeout_s = 2.0",
+         r"move\.timeout_s.*2 s is shorter than the yaw motor's longest move \(10\.5 s"),
+        ("profile_velocity = 25\n\n[motors.pitch]", "profile_velocity = 1\n\n[motors.pitch]",
+         r"move\.timeout_s.*yaw motor's longest move \(261\.9 s"),
+        ("shutdown = 52", "shutdown = 52\ntemperature_limit = 30",
+         r"motors\.yaw\.settings\.temperature_limit.*30 is below 60"),
+        ("shutdown = 52", "shutdown = 52\nmax_voltage_limit = 95",
+         r"motors\.yaw\.settings\.max_voltage_limit.*6\.\.9\.5 V exclude.*11\.1 V"),
+        ("shutdown = 52", "shutdown = 52\nmin_voltage_limit = 130",
+         r"motors\.yaw\.settings\.min_voltage_limit.*13\.\.14 V exclude"),
     ],
 )  # fmt: skip
 def test_bad_config_names_file_key_and_range(
