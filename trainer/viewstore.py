@@ -32,7 +32,7 @@ import time
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -41,7 +41,7 @@ from recordings.reader import find_sessions
 from recordings.rig import RigGeometry
 from trainer.actions import ActionGrid
 from trainer.buckets import Coverage
-from trainer.errors import ConfigError, DataError
+from trainer.errors import ConfigError, DataError, StoreError
 from trainer.ingest import IngestConfig, ViewIndex, ingest
 from trainer.tur.config import TurConfig
 from trainer.tur.multiview import (
@@ -400,15 +400,26 @@ def _atomic_write(path: Path, write: Any) -> None:
     try:
         write(tmp)
         tmp.replace(path)
+    except OSError as exc:
+        raise StoreError(path, f"cannot write {path} in the view store: "
+                         f"{exc.strerror or exc}") from exc
     finally:
         with contextlib.suppress(FileNotFoundError):
             tmp.unlink()
 
 
+def _open_lock(store: Path) -> IO[str]:
+    try:
+        store.mkdir(parents=True, exist_ok=True)
+        return (store / ".lock").open("a")
+    except OSError as exc:
+        raise StoreError(store, f"cannot write the view store {store}: "
+                         f"{exc.strerror or exc} (give --store a writable directory)") from exc
+
+
 @contextlib.contextmanager
 def _locked(store: Path) -> Iterator[None]:
-    store.mkdir(parents=True, exist_ok=True)
-    with (store / ".lock").open("a") as f:
+    with _open_lock(store) as f:
         fcntl.flock(f, fcntl.LOCK_EX)
         try:
             yield

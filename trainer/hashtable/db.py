@@ -9,7 +9,9 @@ Schema::
 ``beta0`` / ``beta1`` are JSON lists, one value per radius. A table is only ever filled
 with entries of one configuration: opening it with other radii, voxel size or
 registration mode, or an object whose view-store content key changed, is refused with
-:class:`TableMismatchError` (never mixed).
+:class:`TableMismatchError` (never mixed). A SQLite file holding other tables (another
+application's database) is refused before anything is written to it, and a damaged
+file is a :class:`~trainer.errors.HashDbError` naming it wherever it is read.
 """
 
 from __future__ import annotations
@@ -28,10 +30,11 @@ import numpy as np
 
 from recordings.rig import RigGeometry
 from trainer.actions import ActionGrid
-from trainer.errors import DataError
+from trainer.errors import DataError, HashDbError
 from trainer.tables import ObjectTable
 
 FORMAT_VERSION = 2  # 2: objects.grid (bucket counts and rig geometry)
+TABLES = frozenset({"meta", "objects", "betti"})
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -113,6 +116,24 @@ class Entry:
     compute_s: float
 
 
+@contextlib.contextmanager
+def _reading(path: Path, what: str) -> Iterator[None]:
+    """A damaged table (SQLite errors, malformed JSON in a row) -> :class:`HashDbError`."""
+    try:
+        yield
+    except sqlite3.Error as exc:
+        raise HashDbError(path, f"hash table {path} is damaged or not a hash table "
+                          f"(reading {what}: {exc})") from exc
+    except (ValueError, KeyError, TypeError, IndexError) as exc:
+        raise HashDbError(path, f"hash table {path} holds a malformed {what} row "
+                          f"({type(exc).__name__}: {exc})") from exc
+
+
+def _foreign_tables(conn: sqlite3.Connection) -> set[str]:
+    rows = conn.execute("SELECT name FROM sqlite_master WHERE type = 'table'").fetchall()
+    return {str(r[0]) for r in rows} - TABLES - {"sqlite_sequence", "sqlite_stat1"}
+
+
 class HashDB:
     """An open hash table (one writer at a time: a lock file guards it)."""
 
@@ -128,9 +149,16 @@ class HashDB:
         if readonly:
             if not path.is_file():
                 raise DataError(f"hash table {path} does not exist (fill it with nbv-train hash)")
-            conn = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
-            _check_format(conn, path)
-            return cls(path, conn, None)
+            try:
+                ro = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
+            except sqlite3.Error as exc:
+                raise HashDbError(path, f"cannot open hash table {path}: {exc}") from exc
+            try:
+                _check_format(ro, path)
+            except BaseException:
+                ro.close()
+                raise
+            return cls(path, ro, None)
         path.parent.mkdir(parents=True, exist_ok=True)
         lock = (path.parent / (path.name + ".lock")).open("w")
         try:
@@ -138,16 +166,30 @@ class HashDB:
         except BlockingIOError as exc:
             lock.close()
             raise DataError(f"hash table {path} is being written by another process") from exc
+        conn: sqlite3.Connection | None = None
         try:
             conn = sqlite3.connect(path)
+            foreign = _foreign_tables(conn)  # reads the file before anything is written
+            if foreign:
+                raise HashDbError(
+                    path, f"{path} is another application's SQLite database (it has tables "
+                    f"{', '.join(sorted(foreign))}), not a hash table; refusing to add "
+                    "tables to it: give --db a new file")
             conn.execute("PRAGMA journal_mode=WAL")
             conn.execute("PRAGMA synchronous=NORMAL")
             conn.executescript(_SCHEMA)
             conn.commit()
             _check_format(conn, path)
-        except sqlite3.DatabaseError as exc:
+        except sqlite3.Error as exc:
+            if conn is not None:
+                conn.close()
             lock.close()
-            raise DataError(f"{path} is not a readable hash table: {exc}") from exc
+            raise HashDbError(path, f"{path} is not a readable hash table: {exc}") from exc
+        except BaseException:
+            if conn is not None:
+                conn.close()
+            lock.close()
+            raise
         return cls(path, conn, lock)
 
     def close(self) -> None:
@@ -164,14 +206,15 @@ class HashDB:
 
     # ------------------------------------------------------------------ settings
     def settings(self) -> TableSettings | None:
-        meta = dict(self._conn.execute("SELECT key, value FROM meta").fetchall())
-        if "radii_m" not in meta:
-            return None
-        return TableSettings(
-            radii_m=tuple(float(r) for r in json.loads(meta["radii_m"])),
-            voxel_size_m=json.loads(meta["voxel_size_m"]),
-            registration_mode=str(json.loads(meta["registration_mode"])),
-        )
+        with _reading(self.path, "settings (meta)"):
+            meta = dict(self._conn.execute("SELECT key, value FROM meta").fetchall())
+            if "radii_m" not in meta:
+                return None
+            return TableSettings(
+                radii_m=tuple(float(r) for r in json.loads(meta["radii_m"])),
+                voxel_size_m=json.loads(meta["voxel_size_m"]),
+                registration_mode=str(json.loads(meta["registration_mode"])),
+            )
 
     def ensure_settings(self, want: TableSettings) -> None:
         """Record the settings of a new table, or refuse a table made with others."""
@@ -201,14 +244,15 @@ class HashDB:
     # ------------------------------------------------------------------ objects
     def objects(self) -> dict[str, ObjectRecord]:
         out = {}
-        for row in self._conn.execute(
-            "SELECT name, content_key, n_actions, actions, voxel_size_m, registration_mode, "
-            "grid FROM objects"
-        ):
-            out[row[0]] = ObjectRecord(
-                row[0], row[1], int(row[2]), tuple(json.loads(row[3])), row[4], row[5],
-                _grid_from_json(row[6]),
-            )
+        with _reading(self.path, "objects"):
+            for row in self._conn.execute(
+                "SELECT name, content_key, n_actions, actions, voxel_size_m, "
+                "registration_mode, grid FROM objects"
+            ):
+                out[row[0]] = ObjectRecord(
+                    row[0], row[1], int(row[2]), tuple(json.loads(row[3])), row[4], row[5],
+                    _grid_from_json(row[6]),
+                )
         return out
 
     def ensure_object(self, rec: ObjectRecord, *, replace_stale: bool = False) -> bool:
@@ -249,12 +293,13 @@ class HashDB:
 
     # ------------------------------------------------------------------ entries
     def present(self, object_name: str) -> set[tuple[int, int]]:
-        return {
-            (int(a), int(b))
-            for a, b in self._conn.execute(
-                "SELECT a, b FROM betti WHERE object = ?", (object_name,)
-            )
-        }
+        with _reading(self.path, "betti"):
+            return {
+                (int(a), int(b))
+                for a, b in self._conn.execute(
+                    "SELECT a, b FROM betti WHERE object = ?", (object_name,)
+                )
+            }
 
     def add(self, entries: Iterable[Entry]) -> int:
         """Insert entries in one transaction (committed when this returns)."""
@@ -280,25 +325,32 @@ class HashDB:
         if object_name is not None:
             sql += " WHERE object = ?"
             args = (object_name,)
-        for o, a, b, n, b0, b1, s in self._conn.execute(sql + " ORDER BY object, a, b", args):
-            yield Entry(o, int(a), int(b), int(n), tuple(json.loads(b0)), tuple(json.loads(b1)), s)
+        with _reading(self.path, "betti"):
+            for o, a, b, n, b0, b1, s in self._conn.execute(sql + " ORDER BY object, a, b",
+                                                             args):
+                yield Entry(o, int(a), int(b), int(n), tuple(json.loads(b0)),
+                            tuple(json.loads(b1)), s)
 
     def count(self, object_name: str | None = None) -> int:
-        if object_name is None:
-            return int(self._conn.execute("SELECT COUNT(*) FROM betti").fetchone()[0])
-        return int(
-            self._conn.execute(
-                "SELECT COUNT(*) FROM betti WHERE object = ?", (object_name,)
-            ).fetchone()[0]
-        )
+        with _reading(self.path, "betti"):
+            if object_name is None:
+                return int(self._conn.execute("SELECT COUNT(*) FROM betti").fetchone()[0])
+            return int(
+                self._conn.execute(
+                    "SELECT COUNT(*) FROM betti WHERE object = ?", (object_name,)
+                ).fetchone()[0]
+            )
 
 
 def _check_format(conn: sqlite3.Connection, path: Path) -> None:
     try:
         row = conn.execute("SELECT value FROM meta WHERE key = 'format_version'").fetchone()
-    except sqlite3.DatabaseError as exc:
-        raise DataError(f"{path} is not a hash table: {exc}") from exc
-    if row is not None and json.loads(row[0]) != FORMAT_VERSION:
+        version = None if row is None else json.loads(row[0])
+    except sqlite3.Error as exc:
+        raise HashDbError(path, f"{path} is not a hash table: {exc}") from exc
+    except ValueError as exc:
+        raise HashDbError(path, f"{path}: malformed format_version in its meta table") from exc
+    if row is not None and version != FORMAT_VERSION:
         raise TableMismatchError(
             f"hash table {path} has format {row[0]}, this trainer reads {FORMAT_VERSION}"
         )
@@ -323,12 +375,14 @@ def load_tables(db_path: Path, objects: Sequence[str] | None = None) -> dict[str
         out: dict[str, ObjectTable] = {}
         for name in sorted(names):
             rec = records[name]
-            betti = np.full((rec.n_actions, rec.n_actions, n_radii, 2), -1, dtype=np.int32)
-            for e in db.entries(name):
-                vals = np.stack([np.asarray(e.beta0), np.asarray(e.beta1)], axis=-1)
-                betti[e.a, e.b] = vals
-                betti[e.b, e.a] = vals
-            valid = np.zeros(rec.n_actions, dtype=bool)
-            valid[list(rec.actions)] = True
+            with _reading(db_path, f"betti (object {name!r})"):
+                betti = np.full((rec.n_actions, rec.n_actions, n_radii, 2), -1,
+                                dtype=np.int32)
+                for e in db.entries(name):
+                    vals = np.stack([np.asarray(e.beta0), np.asarray(e.beta1)], axis=-1)
+                    betti[e.a, e.b] = vals
+                    betti[e.b, e.a] = vals
+                valid = np.zeros(rec.n_actions, dtype=bool)
+                valid[list(rec.actions)] = True
             out[name] = ObjectTable(name, settings.radii_m, betti, valid, grid=rec.grid)
         return out
