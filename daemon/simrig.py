@@ -113,10 +113,15 @@ class SimRig:
     ) -> None:
         """``mesh``: render these (the mounted object: vertices in metres in the object
         frame, faces) instead of the canonical catalogue mesh of ``object_name``."""
-        from daemon.sim.catalogue import object_spec
+        import math
 
-        if sim_speed <= 0:
-            raise ValueError(f"--sim-speed must be > 0, got {sim_speed}")
+        from daemon.errors import ConfigError
+        from daemon.sim.catalogue import object_spec
+        from daemon.sim.dxl_emulator import MAX_TIME_SCALE
+
+        if not (math.isfinite(sim_speed) and 0 < sim_speed <= MAX_TIME_SCALE):
+            raise ConfigError(f"--sim-speed = {sim_speed!r} is outside (0, {MAX_TIME_SCALE:g}]: "
+                              "the emulated rig needs a finite speed-up factor")
         if mesh is None:
             object_spec(object_name)  # UnknownObjectError (a ConfigError) names the catalogue
         self.mesh = mesh

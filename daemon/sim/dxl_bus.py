@@ -4,6 +4,16 @@
 the motors put on the wire, in order, each with the delay before it leaves (return delay
 time, injected delays). Only motors whose Baud Rate matches the line's baud rate and that
 are not rebooting take part. Injected communication faults are applied here.
+
+Firmware-dependent behaviour (Protocol 2.0 e-Manual, X-series firmware v42 and later):
+
+* CLEAR (0x10): P1 = 0x01 with the fixed bytes 44 58 4C 22 resets Present Position to
+  its value within one turn (0..4095), only while the motor is stopped (else Result Fail,
+  0x01). Other P1 values are reserved. Firmware before v42 does not know the instruction.
+  Where the manual is silent the emulator answers a wrong parameter count with a Data
+  Length error and a reserved P1 or wrong fixed bytes with a Data Range error.
+* FACTORY RESET (0x06) with the Broadcast ID and option 0xFF (reset all, including the
+  ID) is not executed (it would give every motor ID 1); older firmware executes it.
 """
 
 from __future__ import annotations
@@ -20,6 +30,7 @@ from daemon.sim.dxl_packets import (
     INST_ACTION,
     INST_BULK_READ,
     INST_BULK_WRITE,
+    INST_CLEAR,
     INST_FACTORY_RESET,
     INST_PING,
     INST_READ,
@@ -51,6 +62,7 @@ class BusStats:
     corrupt_packets: int = 0
     replies: int = 0
     ignored_baud_mismatch: int = 0
+    refused_broadcast_resets: int = 0
     instructions: dict[str, int] = field(default_factory=dict)
 
 
@@ -58,8 +70,13 @@ _NAMES = {
     INST_PING: "ping", INST_READ: "read", INST_WRITE: "write", INST_REG_WRITE: "reg_write",
     INST_ACTION: "action", INST_FACTORY_RESET: "factory_reset", INST_REBOOT: "reboot",
     INST_SYNC_READ: "sync_read", INST_SYNC_WRITE: "sync_write", INST_BULK_READ: "bulk_read",
-    INST_BULK_WRITE: "bulk_write",
+    INST_BULK_WRITE: "bulk_write", INST_CLEAR: "clear",
 }  # fmt: skip
+
+#: First X-series firmware with CLEAR and the broadcast FACTORY RESET 0xFF refusal.
+FIRMWARE_CLEAR = 42
+CLEAR_MULTI_TURN = 0x01
+CLEAR_KEY = bytes([0x44, 0x58, 0x4C, 0x22])  # "DXL\"", fixed by the protocol
 
 # Status Return Level needed for a reply: PING always, reads from 1, everything at 2.
 _READS = {INST_READ, INST_SYNC_READ, INST_BULK_READ}
@@ -146,7 +163,7 @@ class VirtualBus:
             targets = sorted(motors, key=lambda m: m.motor_id)
             replies: list[Outgoing] = []
             for m in targets:
-                r = self._single(m, frame)
+                r = self._single(m, frame, broadcast=True)
                 if frame.instruction == INST_PING:
                     replies += r
             return replies
@@ -156,7 +173,8 @@ class VirtualBus:
                 out += self._single(m, frame)
         return out
 
-    def _single(self, m: VirtualMotor, frame: Instruction) -> list[Outgoing]:
+    def _single(self, m: VirtualMotor, frame: Instruction, *,
+                broadcast: bool = False) -> list[Outgoing]:
         inst, p = frame.instruction, frame.params
         if inst == INST_PING:
             model = m.table.model_number
@@ -181,10 +199,21 @@ class VirtualBus:
             out = self._reply(m, inst, 0)
             m.reboot(self.real_clock(), self.boot_time_s)
             return out
+        if inst == INST_CLEAR:
+            if m.firmware_version < FIRMWARE_CLEAR:
+                return self._reply(m, inst, StatusError.INSTRUCTION)
+            if len(p) != 1 + len(CLEAR_KEY):
+                return self._reply(m, inst, StatusError.DATA_LENGTH)
+            if p[0] != CLEAR_MULTI_TURN or p[1:] != CLEAR_KEY:
+                return self._reply(m, inst, StatusError.DATA_RANGE)
+            return self._reply(m, inst, m.clear_multi_turn())
         if inst == INST_FACTORY_RESET:
             option = p[0] if p else 0xFF
             if option not in (0x01, 0x02, 0xFF):
                 return self._reply(m, inst, StatusError.DATA_RANGE)
+            if broadcast and option == 0xFF and m.firmware_version >= FIRMWARE_CLEAR:
+                self.stats.refused_broadcast_resets += 1
+                return []  # not executed; a broadcast gets no status packet anyway
             if m.torque_on:
                 return self._reply(m, inst, StatusError.ACCESS)
             out = self._reply(m, inst, 0)

@@ -22,6 +22,7 @@ import dataclasses
 import errno
 import fcntl
 import logging
+import math
 import os
 import random
 import selectors
@@ -71,8 +72,19 @@ class EmulatorSpec:
     frame_timeout_s: float = 0.1
 
     def __post_init__(self) -> None:
-        if self.time_scale <= 0:
-            raise ValueError(f"time_scale must be > 0, got {self.time_scale}")
+        _check_time_scale(self.time_scale)
+
+
+#: Simulated time may run at most this many times faster than real time (faster, a move
+#: ends between two polls of the driver and the protocol timing stops being meaningful).
+MAX_TIME_SCALE = 10_000.0
+
+
+def _check_time_scale(scale: float) -> None:
+    if isinstance(scale, bool) or not isinstance(scale, int | float) or not (
+            math.isfinite(scale) and 0 < scale <= MAX_TIME_SCALE):
+        raise ValueError(f"time_scale (--sim-speed) = {scale!r} is outside "
+                         f"(0, {MAX_TIME_SCALE:g}]: a finite speed-up factor is needed")
 
 
 def spec_from_config(
@@ -99,8 +111,7 @@ class SimClock:
         return self._scale
 
     def set_scale(self, scale: float) -> None:
-        if scale <= 0:
-            raise ValueError(f"time_scale must be > 0, got {scale}")
+        _check_time_scale(scale)
         now = time.monotonic()
         self._sim0 = self._sim0 + (now - self._real0) * self._scale
         self._real0 = now

@@ -111,6 +111,10 @@ class VirtualMotor:
         return self._get("Torque Enable") == 1
 
     @property
+    def firmware_version(self) -> int:
+        return self._get("Firmware Version")
+
+    @property
     def status_return_level(self) -> int:
         return self._get("Status Return Level")
 
@@ -207,6 +211,28 @@ class VirtualMotor:
             self._set("Baud Rate", keep_baud if option == 0x02 else 1)
         self._relatch_persistent(t)
         self.offline_until = real_now + boot_time_s
+
+    def clear_multi_turn(self) -> int:
+        """CLEAR multi-turn: Present Position to its value within one turn (0..4095), the
+        Goal Position shifted by the same whole turns so a motor at rest stays at rest.
+        Only while stopped: a moving motor answers Result Fail and nothing changes."""
+        t = self.clock()
+        self.refresh(t)
+        profile = self._profile
+        if self._get("Moving") or (profile is not None and profile.ongoing(t) and self.torque_on):
+            return StatusError.RESULT_FAIL
+        self._freeze(t)
+        offset = self._get("Homing Offset")
+        tpr = self.table.ticks_per_rev
+        present = round(self._pos) + offset
+        shift = present % tpr - present
+        if shift:
+            self._pos += shift
+            goal = self._item("Goal Position")
+            lo, hi = goal.representable
+            self._put(goal, min(max(self._get("Goal Position") + shift, lo), hi))
+        self.refresh(t)
+        return 0
 
     # ---- motion ----------------------------------------------------------------------
     def _physical_state(self, t: float) -> tuple[float, float]:

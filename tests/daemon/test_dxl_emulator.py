@@ -310,3 +310,122 @@ def test_child_is_killed_when_start_up_fails(monkeypatch: pytest.MonkeyPatch) ->
         EmulatorProcess(motors=[VirtualMotorSpec(1)])
     assert len(started) == 1
     assert started[0].poll() is not None  # not left running
+
+
+# ------------------------------------------------------------------ CLEAR, broadcast reset (19.12)
+def _clear_packet(motor_id: int, params: bytes) -> list[int]:
+    tx = [0] * (10 + len(params))
+    tx[4], tx[5], tx[6], tx[7] = motor_id, 3 + len(params), 0, 0x10
+    tx[8:8 + len(params)] = list(params)
+    return tx
+
+
+def _wait_stopped(ph: PacketHandler, port: WaitingPortHandler, motor_id: int) -> None:
+    deadline = time.monotonic() + 5.0
+    while ph.read1ByteTxRx(port, motor_id, A["Moving"])[0]:
+        assert time.monotonic() < deadline
+        time.sleep(0.01)
+
+
+def test_clear_resets_multi_turn_position_within_one_turn(
+        emu: EmulatorProcess, sdk: tuple[WaitingPortHandler, PacketHandler]) -> None:
+    port, ph = sdk
+    assert ph.write1ByteTxRx(port, 2, A["Operating Mode"], 4) == (COMM_SUCCESS, 0)  # multi-turn
+    assert ph.write1ByteTxRx(port, 2, A["Torque Enable"], 1) == (COMM_SUCCESS, 0)
+    assert ph.write4ByteTxRx(port, 2, A["Goal Position"], 10_000) == (COMM_SUCCESS, 0)
+    _wait_stopped(ph, port, 2)
+    assert abs(emu.positions()[2] - 10_000) <= 1
+    # the SDK's own CLEAR (P1 0x01 + the fixed 44 58 4C 22)
+    assert ph.clearMultiTurn(port, 2) == (COMM_SUCCESS, 0)
+    assert emu.positions()[2] == 10_000 % 4096  # 1808: the revolutions are dropped
+    goal, comm, _ = ph.read4ByteTxRx(port, 2, A["Goal Position"])
+    assert (goal, comm) == (10_000 % 4096, COMM_SUCCESS)  # shifted too: it stays at rest
+    time.sleep(0.05)
+    assert emu.positions()[2] == 1808
+    assert emu.stats()["instructions"]["clear"] == 1
+
+
+def test_clear_while_moving_is_result_fail_and_changes_nothing(
+        emu: EmulatorProcess, sdk: tuple[WaitingPortHandler, PacketHandler]) -> None:
+    port, ph = sdk
+    emu.set_time_scale(1.0)  # a move that lasts while we send CLEAR
+    try:
+        assert ph.write1ByteTxRx(port, 1, A["Operating Mode"], 4) == (COMM_SUCCESS, 0)
+        assert ph.write4ByteTxRx(port, 1, A["Profile Velocity"], 50) == (COMM_SUCCESS, 0)
+        assert ph.write1ByteTxRx(port, 1, A["Torque Enable"], 1) == (COMM_SUCCESS, 0)
+        assert ph.write4ByteTxRx(port, 1, A["Goal Position"], 9000) == (COMM_SUCCESS, 0)
+        time.sleep(0.1)
+        before = emu.positions()[1]
+        comm, error = ph.clearMultiTurn(port, 1)
+        assert (comm, error) == (COMM_SUCCESS, StatusError.RESULT_FAIL)
+        assert ph.read4ByteTxRx(port, 1, A["Goal Position"])[0] == 9000
+        assert emu.positions()[1] >= before  # still on its way, revolutions kept
+    finally:
+        emu.set_time_scale(200.0)
+
+
+def test_clear_with_reserved_or_malformed_parameters_is_refused(
+        sdk: tuple[WaitingPortHandler, PacketHandler]) -> None:
+    port, ph = sdk
+    key = bytes([0x44, 0x58, 0x4C, 0x22])
+    cases = [
+        (bytes([0x02]) + key, StatusError.DATA_RANGE),  # reserved P1
+        (bytes([0x01, 0x44, 0x58, 0x4C, 0x23]), StatusError.DATA_RANGE),  # wrong fixed bytes
+        (bytes([0x01]), StatusError.DATA_LENGTH),
+    ]
+    for params, expected in cases:
+        _, comm, error = ph.txRxPacket(port, _clear_packet(2, params))
+        assert (comm, error) == (COMM_SUCCESS, expected), params.hex()
+    assert ph.clearMultiTurn(port, 2) == (COMM_SUCCESS, 0)  # position mode, stopped: fine
+
+
+def test_broadcast_factory_reset_all_is_refused_but_other_options_run(
+        emu: EmulatorProcess, sdk: tuple[WaitingPortHandler, PacketHandler]) -> None:
+    port, ph = sdk
+    for motor_id in (1, 2):
+        assert ph.write4ByteTxRx(port, motor_id, A["Max Position Limit"], 3333)[1] == 0
+    assert ph.factoryReset(port, 0xFE, 0xFF)[0] == COMM_SUCCESS  # broadcast: no status
+    time.sleep(0.08)
+    for motor_id in (1, 2):  # nothing happened: both keep their IDs and settings
+        assert ph.ping(port, motor_id)[1] == COMM_SUCCESS
+        assert ph.read4ByteTxRx(port, motor_id, A["Max Position Limit"])[0] == 3333
+    assert emu.stats()["refused_broadcast_resets"] == 2
+    # "all but ID and baud rate" by broadcast is executed by every motor
+    assert ph.factoryReset(port, 0xFE, 0x02)[0] == COMM_SUCCESS
+    time.sleep(0.08)
+    for motor_id in (1, 2):
+        assert ph.read4ByteTxRx(port, motor_id, A["Max Position Limit"])[:2] == (4095,
+                                                                                   COMM_SUCCESS)
+    # addressed to one motor, 0xFF still resets everything (the ID to 1)
+    assert ph.factoryReset(port, 2, 0xFF) == (COMM_SUCCESS, 0)
+    time.sleep(0.08)
+    assert ph.ping(port, 2)[1] == COMM_RX_TIMEOUT
+
+
+def test_firmware_before_42_knows_neither_clear_nor_the_reset_guard() -> None:
+    motors = [VirtualMotorSpec(2, firmware_version=41), VirtualMotorSpec(1, firmware_version=41)]
+    with EmulatorProcess(motors=motors, time_scale=200.0) as old:
+        port = WaitingPortHandler(old.port, latency_timer_ms=25)
+        assert port.setBaudRate(57600)
+        ph = PacketHandler(2.0)
+        try:
+            assert ph.clearMultiTurn(port, 2) == (COMM_SUCCESS, StatusError.INSTRUCTION)
+            assert ph.factoryReset(port, 0xFE, 0xFF)[0] == COMM_SUCCESS
+            time.sleep(0.08)
+            assert ph.ping(port, 2)[1] == COMM_RX_TIMEOUT  # both are ID 1 now
+            assert old.stats()["refused_broadcast_resets"] == 0
+        finally:
+            port.closePort()
+
+
+@pytest.mark.parametrize("scale", [float("nan"), float("inf"), 0.0, -1.0, 1e9])
+def test_time_scale_must_be_a_finite_positive_factor(scale: float) -> None:
+    from daemon.errors import ConfigError
+    from daemon.motors.config import load_rig_config
+    from daemon.simrig import SimRig
+    from recordings.rig import RigGeometry
+
+    with pytest.raises(ValueError, match="time_scale"):
+        dxl_emulator.EmulatorSpec((VirtualMotorSpec(1),), time_scale=scale)
+    with pytest.raises(ConfigError, match=r"--sim-speed = .* is outside"):
+        SimRig(load_rig_config(), None, RigGeometry(), "bunny", sim_speed=scale)  # type: ignore[arg-type]
