@@ -94,17 +94,44 @@ def parse_capture(doc: dict[str, Any]) -> CaptureReply:
 class RigClient:
     """One connection to a rig server (context manager: ``bye`` and close on exit)."""
 
-    def __init__(self, url: str, *, token: str | None = None, timeout_s: float = 120.0) -> None:
+    def __init__(self, url: str, *, token: str | None = None, timeout_s: float = 120.0,
+                 busy_wait_s: float = 15.0) -> None:
         self.url = url
         self.token = token
         self.timeout_s = timeout_s
+        self.busy_wait_s = busy_wait_s  # retry a 'busy' server this long (it may be parking
+        # after its previous client)
         self._sock: socket.socket | None = None
         self._file: Any = None
         self._next_id = 0
         self.hello: dict[str, Any] = {}
 
     def connect(self) -> dict[str, Any]:
-        """Connect and greet; returns the ``hello`` reply (rig, limits, intrinsics)."""
+        """Connect and greet; returns the ``hello`` reply (rig, limits, intrinsics). A
+        ``busy`` server is retried for ``busy_wait_s``."""
+        deadline = time.monotonic() + self.busy_wait_s
+        while True:
+            try:
+                return self._connect_once()
+            except RigRequestError as exc:
+                self._drop()
+                if exc.code != "busy" or time.monotonic() >= deadline:
+                    raise
+            except RigConnectionError:
+                self._drop()
+                raise
+            time.sleep(0.2)
+
+    def _drop(self) -> None:
+        for f in (self._file, self._sock):
+            if f is not None:
+                try:
+                    f.close()
+                except OSError:
+                    pass
+        self._file = self._sock = None
+
+    def _connect_once(self) -> dict[str, Any]:
         try:
             if self.url.startswith("unix://"):
                 sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
@@ -168,13 +195,7 @@ class RigClient:
                 self.request("bye")
             except RigError:
                 pass
-        for f in (self._file, self._sock):
-            if f is not None:
-                try:
-                    f.close()
-                except OSError:
-                    pass
-        self._file = self._sock = None
+        self._drop()
 
     def __enter__(self) -> RigClient:
         self.connect()
@@ -245,7 +266,7 @@ class SimServer:
                                          f"before listening{where}")
             if self.socket_path.exists():
                 try:
-                    with RigClient(self.url, timeout_s=5.0):
+                    with RigClient(self.url, timeout_s=5.0, busy_wait_s=0.0):
                         return self
                 except RigRequestError as exc:
                     if exc.code != "busy":
