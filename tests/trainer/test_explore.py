@@ -57,7 +57,7 @@ def sim_explore(out: Path, cam: Path, *args: str) -> list[str]:
 
 
 def capture_messages(session_dir: Path) -> list[Any]:
-    out = []
+    out: list[Any] = []
     for seg in list_segments(session_dir):
         with seg.open("rb") as f:
             reader = make_reader(f, decoder_factories=[DecoderFactory()])
