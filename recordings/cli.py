@@ -1,8 +1,13 @@
 """``nbv-rec``: inspect, verify and recover recordings.
 
 A thin click layer: the work is done by :mod:`recordings.listing`, :mod:`recordings.survey`,
-:mod:`recordings.verify`, :mod:`recordings.recover`, :mod:`recordings.export` and
-:mod:`recordings.plot`; this module only formats their typed results (text or ``--json``).
+:mod:`recordings.verify`, :mod:`recordings.recover`, :mod:`recordings.export`,
+:mod:`recordings.leftovers` and :mod:`recordings.plot`; this module only formats their
+typed results (text or ``--json``).
+
+Exit status: 0 success; 1 ``verify`` found damage, ``clean`` kept a leftover whose
+check failed, or writing failed (disk full, output exists); 2 bad input (a bad
+argument, a path that is not MCAP, not a recording, or holds no recordings).
 """
 
 from __future__ import annotations
@@ -18,12 +23,21 @@ from typing import Any, ParamSpec, TypeVar
 import click
 
 from recordings.cliutil import verbose_option
-from recordings.errors import RecordingError
+from recordings.errors import RecordingError, WriterError
 
 __version__ = "0.1.0"
 
 P = ParamSpec("P")
 R = TypeVar("R")
+
+EXIT_DAMAGED = 1
+EXIT_BAD_INPUT = 2
+
+
+class BadInput(click.ClickException):
+    """A message for bad input: exit status 2."""
+
+    exit_code = EXIT_BAD_INPUT
 
 
 def _user_errors(func: Callable[P, R]) -> Callable[P, R]:
@@ -33,8 +47,10 @@ def _user_errors(func: Callable[P, R]) -> Callable[P, R]:
     def wrapper(*args: P.args, **kwargs: P.kwargs) -> R:
         try:
             return func(*args, **kwargs)
-        except RecordingError as exc:
+        except WriterError as exc:
             raise click.ClickException(str(exc)) from exc
+        except RecordingError as exc:
+            raise BadInput(str(exc)) from exc
         except OSError as exc:
             where = f"{exc.filename}: " if exc.filename else ""
             raise click.ClickException(f"{where}{exc.strerror or exc}") from exc
@@ -135,6 +151,11 @@ def ls_cmd(directory: Path, as_json: bool) -> None:
                     "start_ns": s.start_ns,
                     "end_ns": s.end_ns,
                     "finalized": s.finalized,
+                    "leftovers": [
+                        {"path": str(x.path), "kind": x.kind.value, "size_bytes": x.size_bytes}
+                        for x in s.leftovers
+                    ],
+                    "leftover_bytes": s.leftover_bytes,
                     "segments": [
                         {"path": str(g.path), "size_bytes": g.size_bytes,
                          "captures": g.captures, "finalized": g.finalized,
@@ -148,6 +169,7 @@ def ls_cmd(directory: Path, as_json: bool) -> None:
                 "sessions": len(listing.sessions),
                 "captures": sum(s.captures for s in listing.sessions),
                 "size_bytes": sum(s.size_bytes for s in listing.sessions),
+                "leftover_bytes": sum(s.leftover_bytes for s in listing.sessions),
             },
         })
         return
@@ -165,9 +187,17 @@ def ls_cmd(directory: Path, as_json: bool) -> None:
         for g in s.segments:
             if g.error:
                 click.echo(f"  ! {g.path.name}: {g.error}")
+        if s.leftovers:
+            click.echo(f"  leftovers: {len(s.leftovers)} file(s), {_size(s.leftover_bytes)} "
+                       f"({100 * s.leftover_bytes / max(s.size_bytes, 1):.0f} % on top of the "
+                       "segments; `nbv-rec clean` removes the checked ones)")
+            for x in s.leftovers:
+                click.echo(f"    {x.path.name}: {x.kind.value}, {_size(x.size_bytes)}")
     per_obj = listing.captures_per_object()
+    extra = sum(s.leftover_bytes for s in listing.sessions)
     click.echo(f"{len(per_obj)} object(s), {len(listing.sessions)} session(s), "
-               f"{sum(per_obj.values())} capture(s)")
+               f"{sum(per_obj.values())} capture(s)"
+               + (f", {_size(extra)} in leftover files" if extra else ""))
 
 
 # --------------------------------------------------------------------------- info
@@ -367,6 +397,51 @@ def recover_cmd(file: Path, output: Path, compression: str) -> None:
     click.echo(f"{res.output}: saved {res.saved} capture(s), {res.describe_dropped()}")
     for d in res.damage:
         click.echo(f"  source damage: {d.kind.value} at byte {d.offset}: {d.detail}")
+
+
+# --------------------------------------------------------------------------- clean
+@main.command("clean")
+@click.argument("directory", type=click.Path(exists=True, file_okay=False, path_type=Path))
+@click.option("--dry-run", is_flag=True, help="Only say what would be removed.")
+@click.option("--json", "as_json", is_flag=True, help="One JSON document on stdout.")
+@_user_errors
+def clean_cmd(directory: Path, dry_run: bool, as_json: bool) -> None:
+    """Remove the .torn originals and .recovering copies the resume repair leaves.
+
+    A segment-NNNNN.mcap.torn goes only once the recovered segment-NNNNN.mcap is read
+    (CRCs checked) and holds every complete capture of it byte for byte; a .recovering
+    copy only when it is older than 10 minutes. Other files are listed, never removed.
+    Exits with status 1 if a .torn or .recovering file was kept because a check failed.
+    """
+    from recordings.leftovers import clean
+
+    results = clean(directory, dry_run=dry_run)
+    verb = "would remove" if dry_run else "removed"
+    refused = [r for res in results for r in res.refused]
+    if as_json:
+        _emit_json({
+            "path": str(directory), "dry_run": dry_run,
+            "sessions": [
+                {"dir": str(r.session_dir),
+                 "removed": [str(x.path) for x in r.removed],
+                 "kept": [{"path": str(x.path), "kind": x.kind.value, "reason": why}
+                          for x, why in r.kept],
+                 "freed_bytes": r.freed_bytes}
+                for r in results
+            ],
+            "freed_bytes": sum(r.freed_bytes for r in results),
+        })
+    else:
+        for r in results:
+            for x in r.removed:
+                click.echo(f"{verb} {x.path} ({_size(x.size_bytes)})")
+            for x, why in r.kept:
+                click.echo(f"kept {x.path}: {why}")
+        n = sum(len(r.removed) for r in results)
+        click.echo(f"{verb} {n} file(s), {_size(sum(r.freed_bytes for r in results))}"
+                   + (f"; {len(refused)} kept because a check failed" if refused else ""))
+    if refused:
+        sys.exit(EXIT_DAMAGED)
 
 
 # --------------------------------------------------------------------------- export

@@ -12,6 +12,7 @@ from pathlib import Path
 from mcap.reader import SeekingReader
 
 from recordings.errors import RecordingError
+from recordings.leftovers import Leftover, find_leftovers
 from recordings.mcapio import SegmentScan
 from recordings.reader import find_sessions
 from recordings.schemas import TOPIC_CAPTURE
@@ -35,10 +36,15 @@ class SessionListing:
     session_dir: Path
     planned_poses: int | None
     segments: list[SegmentListing] = field(default_factory=list)
+    leftovers: list[Leftover] = field(default_factory=list)  # .torn copies and the like
 
     @property
     def captures(self) -> int:
         return sum(s.captures for s in self.segments)
+
+    @property
+    def leftover_bytes(self) -> int:
+        return sum(x.size_bytes for x in self.leftovers)
 
     @property
     def size_bytes(self) -> int:
@@ -120,5 +126,6 @@ def list_recordings(root: Path) -> Listing:
         s = SessionListing(ref.object_name, ref.session_id, ref.session_dir,
                            _planned(ref.segments))
         s.segments = [list_segment(p) for p in ref.segments]
+        s.leftovers = find_leftovers(ref.session_dir)
         sessions.append(s)
     return Listing(Path(root), sessions)

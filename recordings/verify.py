@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from recordings.leftovers import find_leftovers
 from recordings.mcapio import DamageKind
 from recordings.survey import Survey, survey
 
@@ -58,6 +59,11 @@ def verify(path: Path) -> VerifyResult:
     if s.n_failed:
         failed = [c.index for c in s.captures if not c.ok]
         res.notes.append(f"{s.n_failed} capture(s) recorded as FAILED: {_fmt_indices(failed)}")
+    if not s.is_file:
+        for x in find_leftovers(Path(path)):
+            res.notes.append(f"leftover {x.describe()}"
+                             + ("; `nbv-rec clean` removes it once the segment is checked"
+                                if x.kind.value != "other" else ""))
     if s.meta is not None and not s.is_file and s.captures:
         recorded = max(c.index for c in s.captures) + 1
         if recorded < s.meta.planned_poses:

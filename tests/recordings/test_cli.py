@@ -160,13 +160,13 @@ def test_export_ply_and_pcd(root: Path, tmp_path: Path) -> None:
 def test_export_errors(root: Path, tmp_path: Path) -> None:
     session = str(root / "bunny" / "s-a")
     out = run("export", session, "--capture", "4", "--format", "ply", "-o",
-              str(tmp_path / "x.ply"), code=1)
+              str(tmp_path / "x.ply"), code=2)
     assert "FAILED" in out  # failed_every=5 -> capture 4 failed
     out = run("export", session, "--capture", "99", "--format", "ply", "-o",
-              str(tmp_path / "x.ply"), code=1)
+              str(tmp_path / "x.ply"), code=2)
     assert "no complete capture 99" in out
     out = run("export", session, "--capture", "0", "--format", "pcd", "-o",
-              str(tmp_path / "x.ply"), code=1)
+              str(tmp_path / "x.ply"), code=2)
     assert "must end in .pcd" in out
 
 
@@ -182,13 +182,13 @@ def test_user_errors_have_no_traceback(tmp_path: Path) -> None:
     bad = tmp_path / "segment-00000.mcap"
     bad.write_text("not mcap")
     for cmd in ("info", "verify"):
-        out = run(cmd, str(bad), code=1)
+        out = run(cmd, str(bad), code=2)
         assert "not an MCAP file" in out and str(bad) in out and "Traceback" not in out
     out = run("ls", str(tmp_path))
     assert "! segment-00000.mcap" in out and "not an MCAP file" in out
     out = run("info", str(tmp_path / "empty"), code=2)  # click: path does not exist
     (tmp_path / "empty").mkdir()
-    out = run("verify", str(tmp_path / "empty"), code=1)
+    out = run("verify", str(tmp_path / "empty"), code=2)
     assert "no recordings found" in out
 
 
@@ -229,5 +229,5 @@ def test_synth_writes_a_session(tmp_path: Path) -> None:
     caps = list(open_session(d).captures(load_depth=True))
     assert [c.ok for c in caps] == [True, False, True]
     assert caps[0].depth is not None and caps[0].depth.shape == (24, 32)
-    out = run("synth", str(tmp_path), "--object", "bad/name", code=1)
+    out = run("synth", str(tmp_path), "--object", "bad/name", code=2)
     assert "not usable as a directory name" in out
