@@ -20,7 +20,7 @@ from daemon.lock import FileLock, LockHeldError
 from daemon.running import session_lock_for, session_lock_path
 from daemon.schedule import ScheduleKind
 from daemon.session import SessionConfig
-from tests.daemon.test_capture_cli import BIN, SEED, make_env, nbv_rec_verify, read_all
+from tests.daemon.test_capture_cli import BIN, make_env, nbv_rec_verify, read_all
 
 pytestmark = pytest.mark.slow
 
@@ -31,9 +31,8 @@ def test_session_lock_is_derived_from_the_resolved_session_path(tmp_path: Path) 
     other_spelling = tmp_path / "out" / "bunny" / ".." / "bunny" / "uniform-seed7"
     (tmp_path / "out" / "bunny").mkdir(parents=True)
     assert session_lock_path(other_spelling) == session_lock_path(session)
-    with session_lock_for(session):
-        with pytest.raises(LockHeldError, match="in use by PID"):
-            FileLock(session_lock_path(other_spelling), "again").acquire()
+    with session_lock_for(session), pytest.raises(LockHeldError, match="in use by PID"):
+        FileLock(session_lock_path(other_spelling), "again").acquire()
 
 
 def test_second_daemon_with_another_lock_dir_is_refused_and_repairs_nothing(
