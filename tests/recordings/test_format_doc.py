@@ -10,7 +10,7 @@ import zlib
 from pathlib import Path
 
 import pytest
-import yaml
+import yaml  # type: ignore[import-untyped]
 from mcap.exceptions import McapError
 from mcap.reader import NonSeekingReader, make_reader
 
