@@ -10,7 +10,6 @@ import zlib
 from pathlib import Path
 
 import pytest
-import yaml  # type: ignore[import-untyped]
 from mcap.exceptions import McapError
 from mcap.reader import NonSeekingReader, make_reader
 
@@ -21,6 +20,8 @@ from recordings.reader import open_session
 from recordings.recover import recover_file
 from recordings.verify import verify
 from tests.recordings.conftest import demo_captures, write_session
+
+yaml = pytest.importorskip("yaml")  # PyYAML comes with the dependencies, but is not one
 
 
 def _doc_crc(record: dict[str, str]) -> str:
