@@ -6,6 +6,14 @@ transaction (timeout, corrupt reply, a CRC error reported by the motor) is retri
 ...) is not retried: it raises :class:`MotorCommandError`. The hardware-alert bit (bit 7 of
 the error byte) is not an error of the transaction: the motor ID is recorded in
 :attr:`BusIO.alerts` for the caller to act on (read Hardware Error Status, reboot).
+
+SDK faults worked around here and in :mod:`daemon.motors.port` / :mod:`daemon.motors.packet`:
+the SDK's ``readRx`` takes any status packet of the right ID (a late reply to an earlier
+read passes as data: :meth:`BusIO._rx_status` checks its length), its receive loop spins a
+core (:class:`~daemon.motors.port.WaitingPortHandler` waits in ``select``), and its byte
+stuffing is wrong in both directions
+(:class:`~daemon.motors.packet.StuffingPacketHandler`). Group reads use the plain SYNC
+READ with one status packet per motor, never the SDK's fast sync/bulk reads.
 """
 
 from __future__ import annotations
@@ -23,12 +31,12 @@ from dynamixel_sdk import (
     COMM_SUCCESS,
     GroupSyncRead,
     GroupSyncWrite,
-    PacketHandler,
 )
 
 from daemon.motors.control_table import Item
 from daemon.motors.errors import MotorCommandError, MotorCommError
 from daemon.motors.hardware_status import ALERT_BIT, ERROR_CODE_MASK, StatusError
+from daemon.motors.packet import StuffingPacketHandler
 from daemon.motors.port import WaitingPortHandler
 
 log = logging.getLogger(__name__)
@@ -66,7 +74,7 @@ class BusIO:
         describe: Callable[[int], str] = lambda i: f"motor ID {i}",
     ) -> None:
         self.port = port
-        self.ph = PacketHandler(2.0)
+        self.ph = StuffingPacketHandler()  # the SDK's handler with correct byte stuffing
         self.retries = retries
         self.backoff_s = backoff_s
         self.describe = describe
@@ -209,6 +217,16 @@ class BusIO:
         finally:
             self.retries = saved
         return True
+
+    def clear_multi_turn(self, motor_id: int) -> None:
+        """CLEAR (0x10) the multi-turn revolutions of a stopped motor (Present Position back
+        within one turn). A moving motor refuses with Result Fail (MotorCommandError)."""
+
+        def call() -> tuple[None, int, int]:
+            comm, error = self.ph.clearMultiTurn(self.port, motor_id)
+            return None, int(comm), int(error)
+
+        self._attempts("CLEAR multi-turn", motor_id, call)
 
     # ---- group instructions ----------------------------------------------------------
     def sync_write(self, item: Item, values: Mapping[int, int]) -> None:

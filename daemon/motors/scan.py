@@ -6,10 +6,11 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import serial
-from dynamixel_sdk import COMM_RX_TIMEOUT, COMM_SUCCESS, PacketHandler
+from dynamixel_sdk import COMM_RX_TIMEOUT, COMM_SUCCESS
 
 from daemon.motors.control_table import table_for_model_number
 from daemon.motors.errors import MotorCommError
+from daemon.motors.packet import StuffingPacketHandler
 from daemon.motors.port import WaitingPortHandler
 
 #: X-series baud rates that dynamixel-sdk's PortHandler can set (not 4.5 Mbps), the
@@ -39,7 +40,7 @@ def scan_bus(
     at 9600 baud.
     """
     port = WaitingPortHandler(port_name, latency_timer_ms=latency_timer_ms)
-    ph = PacketHandler(2.0)
+    ph = StuffingPacketHandler()
     found: list[FoundMotor] = []
     try:
         for baud in baud_rates:

@@ -226,6 +226,7 @@ class DxlEmulator:
         if name == "stats":
             return dataclasses.asdict(self.bus.stats) | {
                 "discarded_rx_bytes": self.framer.discarded_bytes,
+                "unstuffed_rx_packets": self.framer.unstuffed_packets,
                 "dropped_tx_bytes": self.dropped_tx_bytes,
                 "line_baud": self.line_baud(),
             }

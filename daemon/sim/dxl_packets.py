@@ -2,14 +2,16 @@
 
 The CRC is dynamixel-sdk's own routine (``Protocol2PacketHandler.updateCRC``).
 
-Incoming packets are framed by their length field: the SDK's Python port computes the
-stuffed packet but sends the unstuffed one (its ``addStuffing`` rebinds a local list), so
-a header search inside a packet would misfire. After the CRC check the payload is
-un-stuffed (FF FF FD FD -> FF FF FD), which is what a conforming client sends; an
-unstuffed client never produces FF FF FD FD for the values the driver writes.
+Incoming packets follow the Protocol 2.0 order of reception: search the header (FF FF
+FD 00; a stuffed FF FF FD FD inside a packet is not a header), read LENGTH more bytes,
+check the CRC over the bytes as received (stuffing included), then remove the stuffing
+(FF FF FD FD -> FF FF FD). A packet whose body holds FF FF FD not followed by the stuffing
+byte was sent unstuffed (dynamixel-sdk 4.1.0's ``txPacket`` discards its own stuffing):
+it is counted in :attr:`Framer.unstuffed_packets` and processed as received, so such a
+client loses a 0xFD wherever its data holds FF FF FD FD, as it would with a real motor.
 
 Outgoing status packets are stuffed, with the length field and CRC over the stuffed
-bytes, as the SDK's receiver expects (it checks the CRC, then calls ``removeStuffing``).
+bytes (:func:`build_packet`).
 """
 
 from __future__ import annotations
@@ -52,6 +54,17 @@ def stuff(payload: bytes) -> bytes:
         if b == 0xFD and len(out) >= 3 and out[-3] == 0xFF and out[-2] == 0xFF:
             out.append(0xFD)
     return bytes(out)
+
+
+def is_stuffed(payload: bytes) -> bool:
+    """True when every FF FF FD in ``payload`` (as received) is followed by the stuffing
+    byte, i.e. the sender stuffed it as the protocol requires."""
+    i = payload.find(b"\xff\xff\xfd")
+    while i >= 0:
+        if i + 3 >= len(payload) or payload[i + 3] != 0xFD:
+            return False
+        i = payload.find(b"\xff\xff\xfd", i + 4)
+    return True
 
 
 def unstuff(payload: bytes) -> bytes:
@@ -115,6 +128,7 @@ class Framer:
         self._buf = bytearray()
         self._last_rx = 0.0
         self.discarded_bytes = 0
+        self.unstuffed_packets = 0  # packets whose sender did not byte-stuff (see module doc)
 
     def feed(self, data: bytes, now: float) -> list[Frame]:
         if self._buf and now - self._last_rx > self.frame_timeout_s:
@@ -151,6 +165,8 @@ class Framer:
             if crc16(packet[:-2]) != crc:
                 frames.append(CorruptInstruction(packet[4], packet[7]))
                 continue
+            if not is_stuffed(packet[7:-2]):
+                self.unstuffed_packets += 1
             body = unstuff(packet[7:-2])
             frames.append(Instruction(packet[4], body[0], body[1:]))
         return frames
