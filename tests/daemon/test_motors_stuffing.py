@@ -224,3 +224,23 @@ def test_the_fast_read_path_is_destuffed_too() -> None:
     # a normal reply never comes from the broadcast ID
     _, comm = StuffingPacketHandler().rxPacket(LoopbackPort(packet), False)
     assert comm != COMM_SUCCESS
+
+
+def test_bus_io_clear_maps_result_fail_to_a_typed_error(
+        emu: EmulatorProcess, port: RecordingPort) -> None:
+    from daemon.motors.errors import MotorCommandError
+    from daemon.motors.hardware_status import StatusError
+
+    io = BusIO(port, retries=0, backoff_s=0.0)
+    io.clear_multi_turn(2)  # stopped: done
+    emu.set_time_scale(1.0)
+    try:
+        io.write(2, XL.item("Profile Velocity"), 30)
+        io.write(2, XL.item("Torque Enable"), 1)
+        io.write(2, XL.item("Goal Position"), 4000)
+        with pytest.raises(MotorCommandError, match=r"refused CLEAR multi-turn: result fail") \
+                as info:
+            io.clear_multi_turn(2)
+        assert info.value.error_code == StatusError.RESULT_FAIL and info.value.motor_id == 2
+    finally:
+        emu.set_time_scale(50.0)
