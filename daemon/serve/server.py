@@ -366,6 +366,9 @@ class RigServer:
         except DaemonError as exc:
             log.error("event=request_failed error=%r", describe(exc))
             return reply_error(req_id, "rig_error", describe(exc)), greeted, False
+        except Exception as exc:  # a bug must not take the rig server down: report it
+            log.exception("event=internal_error error=%r", describe(exc))
+            return reply_error(req_id, "internal", describe(exc)), greeted, False
 
     def _hello(self, req: Request) -> dict[str, Any]:
         check_known(req.args, ("client", "token"), "hello")

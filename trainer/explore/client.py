@@ -51,6 +51,11 @@ class RigRequestError(RigError):
         self.reply = reply
 
 
+class _HelloLostError(RigConnectionError):
+    """The connection closed during ``hello`` (a busy server sends its reply and closes
+    before reading the request)."""
+
+
 @dataclass(frozen=True)
 class CaptureReply:
     """A ``capture`` or ``fetch`` reply: the recorded capture and its cloud."""
@@ -117,6 +122,10 @@ class RigClient:
                 self._drop()
                 if exc.code != "busy" or time.monotonic() >= deadline:
                     raise
+            except _HelloLostError:  # closed during the greeting: a busy server's close
+                self._drop()
+                if time.monotonic() >= deadline:
+                    raise
             except RigConnectionError:
                 self._drop()
                 raise
@@ -150,7 +159,10 @@ class RigClient:
         args: dict[str, Any] = {"client": "nbv-train explore"}
         if self.token is not None:
             args["token"] = self.token
-        self.hello = self.request("hello", **args)
+        try:
+            self.hello = self.request("hello", **args)
+        except RigConnectionError as exc:
+            raise _HelloLostError(str(exc)) from exc
         return self.hello
 
     def request(self, cmd: str, **args: Any) -> dict[str, Any]:
