@@ -198,6 +198,7 @@ class RigServer:
                     continue
                 self._serve_client(conn)
         finally:
+            self.running.notifier.stopping(status=f"stopping ({self.stop.reason or 'error'})")
             self._closing.set()
             acceptor.join(timeout=2 * POLL_S + 1)
             self._close_listener()
@@ -497,6 +498,8 @@ class RigServer:
             segment = ep.session.write(capture)
         write_s = time.perf_counter() - t0
         self.running.notifier.watchdog()
+        self.running.notifier.status(f"episode {ep.session.cfg.episode_id}: "
+                                     f"{len(ep.session.captures)} capture(s)")
         fields = self._capture_fields(capture, segment, mode)
         fields["timing"] = {"move_s": result.timing.move_s, "settle_s": result.timing.settle_s,
                             "grab_s": result.timing.grab_s, "write_s": write_s}

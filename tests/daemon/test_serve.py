@@ -5,6 +5,7 @@ vanishing mid-request, a fuzz of malformed lines, SIGTERM, TCP with a token."""
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import signal
 import socket
@@ -70,7 +71,7 @@ class Line:
 
 
 class Server:
-    def __init__(self, root: Path, *extra: str) -> None:
+    def __init__(self, root: Path, *extra: str, env: dict[str, str] | None = None) -> None:
         self.root = root
         self.sock_dir = Path(tempfile.mkdtemp(prefix="nbv-test-"))
         self.socket = self.sock_dir / "rig.sock"
@@ -81,7 +82,8 @@ class Server:
             self.proc = subprocess.Popen(
                 [NBV_CAPTURE, "-v", "serve", "--sim", "--object", OBJECT, "--out",
                  str(self.out), "--socket", str(self.socket), "--camera-config", str(cam),
-                 "--sim-speed", "50", *extra], stdout=log, stderr=log)
+                 "--sim-speed", "50", *extra], stdout=log, stderr=log,
+                env={**os.environ, **(env or {})})
         deadline = time.monotonic() + 90
         while not self.socket.exists():
             assert self.proc.poll() is None, self.log.read_text()
@@ -280,20 +282,40 @@ def test_fuzz_of_malformed_lines_is_answered_and_disturbs_nothing(server: Server
     assert [m.index for m in capture_messages(session)] == [0, 1]
 
 
+@pytest.mark.slow
 def test_sigterm_closes_the_episode_and_removes_the_socket(tmp_path: Path) -> None:
-    srv = Server(tmp_path)
+    notify_dir = Path(tempfile.mkdtemp(prefix="nbv-notify-"))
+    notify = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    notify.bind(str(notify_dir / "n.sock"))
+    notify.settimeout(0.2)
+    srv = Server(tmp_path, env={"NOTIFY_SOCKET": str(notify_dir / "n.sock"),
+                                "WATCHDOG_USEC": "1000000"})
     c = srv.client()
     opened = c.rq("open", episode="ep-term")
     c.rq("capture", yaw_ticks=800, pitch_ticks=2000)
+    time.sleep(1.2)  # idle: the watchdog is still pinged
     code = srv.stop()  # with the client still connected
     assert code == 0
     assert not srv.socket.exists()
     c.close()
+    msgs = []
+    while True:
+        try:
+            msgs.append(notify.recv(4096).decode())
+        except OSError:
+            break
+    notify.close()
+    shutil.rmtree(notify_dir, ignore_errors=True)
+    text = "\n".join(msgs)
+    assert "READY=1" in text and "STATUS=serving unix://" in text
+    assert "WATCHDOG=1" in text and "STOPPING=1" in text
+    assert "episode ep-term: 1 capture(s)" in text
     log = srv.log.read_text()
     assert "event=episode_closed episode=ep-term captures=1" in log
     assert verify(Path(opened["session_dir"])).ok
 
 
+@pytest.mark.slow
 def test_tcp_needs_a_token_and_checks_it(tmp_path: Path) -> None:
     token = tmp_path / "token"
     token.write_text("s3cret-token-0123456789\n")

@@ -84,6 +84,7 @@ def check_episode(out: Path, views: int) -> tuple[list[StepRecord], Path]:
     return steps, session
 
 
+@pytest.mark.slow
 def test_explore_sim_four_view_episode_end_to_end(tmp_path: Path, cam: Path) -> None:
     out = tmp_path / "ep"
     r = subprocess.run(sim_explore(out, cam, "--policy", "new-surface", "--views", "4",
@@ -138,6 +139,7 @@ def _wait_gone(pid: int, timeout_s: float = 60) -> None:
     raise AssertionError(f"process {pid} still alive")
 
 
+@pytest.mark.slow
 def test_explorer_killed_mid_episode_leaves_a_valid_recording_and_resumes(
         tmp_path: Path, cam: Path) -> None:
     out = tmp_path / "ep"
@@ -160,6 +162,7 @@ def test_explorer_killed_mid_episode_leaves_a_valid_recording_and_resumes(
     check_episode(out, 4)
 
 
+@pytest.mark.slow
 def test_server_killed_mid_episode_stops_the_explorer_and_resume_completes(
         tmp_path: Path, cam: Path) -> None:
     rec = tmp_path / "rec"
@@ -208,6 +211,7 @@ def model(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return cfg.out
 
 
+@pytest.mark.slow
 def test_model_policy_predicts_every_next_view(tmp_path: Path, cam: Path, model: Path) -> None:
     out = tmp_path / "ep"
     r = subprocess.run(sim_explore(out, cam, "--model", str(model), "--views", "3",
