@@ -25,6 +25,7 @@ from mcap_ros2.decoder import DecoderFactory
 from recordings.layout import list_segments
 from recordings.verify import verify
 from trainer.actions import ActionGrid
+from trainer.errors import DataError
 from trainer.explore.client import SimServer
 from trainer.explore.loop import ExploreConfig, StepRecord, _stale_count, read_steps
 from trainer.explore.policies import FixedPolicy, NewSurfacePolicy, Observation, RandomPolicy
@@ -287,3 +288,19 @@ def test_bad_input_exits_2_with_a_message(tmp_path: Path) -> None:
                                    "--policy", "fixed"), check=False, capture_output=True,
                        text=True, timeout=60)
     assert r.returncode == 1 and "cannot connect" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_a_torn_last_step_line_is_dropped_and_rewritten(tmp_path: Path) -> None:
+    from trainer.explore.loop import write_steps
+
+    rec = StepRecord(0, 5, 0, "segment-00000.mcap", 1, 2, 1, 2, 10, 10, [1], [0], -0.85,
+                     None, None, "first", 7, None, {"decision_s": 0.1})
+    write_steps(tmp_path, [rec])
+    with (tmp_path / "steps.jsonl").open("a") as f:
+        f.write('{"step": 1, "action": 7, "ind')  # a kill while appending
+    assert read_steps(tmp_path) == [rec]
+    write_steps(tmp_path, read_steps(tmp_path))
+    assert (tmp_path / "steps.jsonl").read_text().count("\n") == 1
+    (tmp_path / "steps.jsonl").write_text('garbage\n{"step": 0}\n')
+    with pytest.raises(DataError, match="line 1"):
+        read_steps(tmp_path)

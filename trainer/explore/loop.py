@@ -172,17 +172,23 @@ def read_steps(out: Path) -> list[StepRecord]:
     path = Path(out) / STEPS_FILE
     if not path.exists():
         return []
+    lines = [ln for ln in path.read_text(encoding="utf-8").splitlines() if ln.strip()]
     steps: list[StepRecord] = []
-    for n, line in enumerate(path.read_text(encoding="utf-8").splitlines()):
-        if not line.strip():
-            continue
+    for n, line in enumerate(lines):
         try:
             steps.append(StepRecord(**json.loads(line)))
         except (ValueError, TypeError) as exc:
-            if n == len(path.read_text(encoding="utf-8").splitlines()) - 1:
+            if n == len(lines) - 1:
                 break  # torn by a kill
             raise DataError(f"{path}: line {n + 1} is not a step record: {exc}") from exc
+    if [s.step for s in steps] != list(range(len(steps))):
+        raise DataError(f"{path}: steps are not numbered 0..{len(steps) - 1}")
     return steps
+
+
+def write_steps(out: Path, steps: list[StepRecord]) -> None:
+    """Rewrite steps.jsonl (on resume: drops a torn last line before appending)."""
+    _atomic_write(Path(out) / STEPS_FILE, "".join(json.dumps(asdict(s)) + "\n" for s in steps))
 
 
 def _view_path(out: Path, step: int) -> Path:
@@ -429,6 +435,8 @@ def _run_episode(cfg: ExploreConfig, url: str, episode_id: str,
         doc.pop("finished", None)
         _atomic_write(out / EPISODE_FILE, json.dumps(doc, indent=1))
         steps = read_steps(out) if existing is not None else []
+        if existing is not None:
+            write_steps(out, steps)
         ep.restore(steps)
         logged = {s.index for s in steps}
         last_index = max(logged, default=-1)
