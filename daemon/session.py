@@ -853,7 +853,10 @@ class LiveSessionConfig:
     capture message of the episode carries it (``topo_nbv_msgs/msg/Capture.session_id``)
     and the metadata repeats it as ``extra["episode_id"]``. Indices are 0, 1, 2, ... in
     the order of the client's ``capture`` requests; ``max_captures`` is the session's
-    ``planned_poses``.
+    ``planned_poses``. A segment is finished (summary, footer) as soon as it holds
+    ``captures_per_segment`` captures; with the default of 1 every acknowledged capture
+    is in a finished segment, so killing the server between requests leaves a recording
+    that verifies as it is.
     """
 
     object_name: str
@@ -861,7 +864,7 @@ class LiveSessionConfig:
     episode_id: str
     seed: int = 0
     max_captures: int = 1000
-    captures_per_segment: int = 500
+    captures_per_segment: int = 1
     fsync: bool = True
     compression: str = "zstd"
     sim: bool = False
@@ -980,11 +983,15 @@ class LiveSession:
                 compression=self.cfg.compression,
                 attachments=dict(self.cfg.attachments) or None)
         self._writer.write_capture(capture)
+        self.last_segment = self._writer.segment_path
+        if self._writer.captures_in_segment >= self.cfg.captures_per_segment:
+            # finish the segment now, not at the next capture: a server killed while it
+            # waits for its client leaves only finished segments (nbv-rec verify accepts)
+            self.close()
         self.captures[capture.index] = RecordedCapture(
             capture.index, capture.ok, capture.goal_yaw_ticks, capture.goal_pitch_ticks,
             capture.yaw_ticks, capture.pitch_ticks, int(capture.points_m.shape[0]),
             capture.failure_reason)
-        self.last_segment = self._writer.segment_path
         assert self.last_segment is not None
         return self.last_segment
 

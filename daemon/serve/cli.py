@@ -101,8 +101,10 @@ class _ConfigClickError(click.ClickException):
               help="Wait after each move before grabbing.")
 @click.option("--max-captures", type=click.IntRange(min=1, max=1_000_000), default=1000,
               show_default=True, help="Captures per episode (its planned_poses).")
-@click.option("--captures-per-segment", type=click.IntRange(min=1), default=500,
-              show_default=True, help="Captures per MCAP segment file.")
+@click.option("--captures-per-segment", type=click.IntRange(min=1), default=1,
+              show_default=True, help="Captures per MCAP segment file; a segment is "
+              "finished as soon as it is full, so with 1 a server killed between requests "
+              "leaves only finished segments.")
 @click.option("--idle-timeout-s", type=click.FloatRange(min=0), default=0.0,
               show_default=True, help="Drop a client silent this long (0: never).")
 @click.option("--port", default=None, help="Serial port (real rig; default from the config).")

@@ -72,7 +72,7 @@ class ServeConfig:
     socket_group: str | None = None
     socket_mode: int = 0o660
     max_captures: int = 1000  # per episode (its planned_poses)
-    captures_per_segment: int = 500
+    captures_per_segment: int = 1  # finished at once: a kill leaves finished segments
     fsync: bool = True
     idle_timeout_s: float = 0.0  # drop a client silent this long (0: never)
 

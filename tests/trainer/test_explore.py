@@ -23,6 +23,7 @@ from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
 from recordings.layout import list_segments
+from recordings.reader import open_session
 from recordings.verify import verify
 from trainer.actions import ActionGrid
 from trainer.errors import DataError
@@ -186,6 +187,13 @@ def test_server_killed_mid_episode_stops_the_explorer_and_resume_completes(
         assert "--resume" in rest and "step" in rest  # a clear message, steps kept
         kept = read_steps(out)
         assert len(kept) >= 2
+        # every acknowledged capture is in a finished segment already (one segment per
+        # capture): only a capture the server was writing when killed can be torn
+        session = Path(json.loads((out / "episode.json").read_text())["session_dir"])
+        report = open_session(session).report
+        finished = {seg.path.name for seg in report.segments if seg.ok}
+        assert {s.segment for s in kept} <= finished
+        assert len(report.segments) - len(finished) <= 1
         with SimServer(OBJECT, rec, sock, extra_args=sim_args(cam),
                        log_path=tmp_path / "s2.log") as again:
             r = subprocess.run(explore_cmd(out, "--rig", again.url, "--policy", "fixed",
