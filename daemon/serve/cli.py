@@ -194,6 +194,7 @@ def _serve(*, choice: object, seed: int | None, out: Path, socket_path: Path | N
     from daemon.lock import LockHeldError
     from daemon.running import RigOptions, prepare_rig, running_rig
     from daemon.serve.server import RigServer, ServeConfig, ServeError
+    from daemon.session import AbortNow
 
     assert isinstance(choice, ObjectChoice)
     try:
@@ -222,7 +223,11 @@ def _serve(*, choice: object, seed: int | None, out: Path, socket_path: Path | N
                     return EXIT_LOCKED
                 raise
             click.echo(f"serving {address}", err=True)
-            return server.run()
+            try:
+                return server.run()
+            except AbortNow as exc:  # a third signal: the files are closed on the way out
+                click.echo(f"aborted by {exc}", err=True)
+                return 130
     except LockHeldError as exc:
         click.echo(f"Error: {exc}", err=True)
         return EXIT_LOCKED
