@@ -45,6 +45,19 @@ def _median_ms(xs: list[float]) -> str:
            f"{1e3 * sorted(xs)[int(0.9 * (len(xs) - 1))]:.2f} ms (n={len(xs)})"
 
 
+def _warm_up() -> None:
+    """Pay the one-off costs outside the figures: open3d's import (the first ICP) and the
+    JIT compilation of the Betti kernels (the first Betti numbers)."""
+    import numpy as np
+    import open3d  # noqa: F401
+
+    from trainer.topology import compute_betti
+
+    t0 = time.perf_counter()
+    compute_betti(np.random.default_rng(0).random((500, 3)) * 0.02, (0.002, 0.003, 0.004))
+    print(f"warm-up (open3d import, Betti JIT): {time.perf_counter() - t0:.1f} s")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--object", default="perforated_cube")
@@ -62,6 +75,7 @@ def main(argv: list[str] | None = None) -> int:
     from trainer.explore.loop import ExploreConfig, run
 
     print(describe_machine())
+    _warm_up()
     print(f"before: {_load()}")
     root = args.out or Path(tempfile.mkdtemp(prefix="explore-bench-"))
     sock_dir = Path(tempfile.mkdtemp(prefix="nbv-bench-"))
@@ -84,8 +98,7 @@ def main(argv: list[str] | None = None) -> int:
                 result = run(cfg)
                 print(f"episode {e}: {len(result.steps)} views in "
                       f"{time.perf_counter() - t0:.1f} s ({result.reason})")
-                # the first step of the first episode pays the imports and JIT: left out
-                for s in result.steps[1:] if e == 0 else result.steps:
+                for s in result.steps:
                     decision.append(s.timing_s["decision_s"])
                     for k, xs in stages.items():
                         xs.append(s.timing_s.get(k, 0.0))

@@ -263,6 +263,8 @@ class SimServer:
                "--out", str(self.out_dir), "--socket", str(self.socket_path),
                *self.extra_args]
         log_path = self.log_path if self.log_path is not None else Path(os.devnull)
+        if self.log_path is not None:
+            self.log_path.parent.mkdir(parents=True, exist_ok=True)
         with log_path.open("ab") as log:
             # its own session (a Ctrl-C of the explorer does not reach it: the explorer
             # stops it), and SIGTERM when the explorer dies, even by SIGKILL
