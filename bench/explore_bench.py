@@ -48,12 +48,12 @@ def _median_ms(xs: list[float]) -> str:
 def _warm_up() -> None:
     """Pay the one-off costs outside the figures: open3d's import (the first ICP) and the
     JIT compilation of the Betti kernels (the first Betti numbers)."""
+    t0 = time.perf_counter()
     import numpy as np
     import open3d  # noqa: F401
 
     from trainer.topology import compute_betti
 
-    t0 = time.perf_counter()
     compute_betti(np.random.default_rng(0).random((500, 3)) * 0.02, (0.002, 0.003, 0.004))
     print(f"warm-up (open3d import, Betti JIT): {time.perf_counter() - t0:.1f} s")
 
