@@ -17,6 +17,11 @@ class WriterError(RecordingError):
     """Writing failed (disk full, permission denied, file exists, ...)."""
 
 
+class MetadataError(FormatError):
+    """A topo-nbv metadata record is malformed (missing keys, unparsable values): damage
+    in a file of ours, unlike a newer format version."""
+
+
 class CorruptRecordingError(RecordingError):
     """A CRC or structural check failed."""
 

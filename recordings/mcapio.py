@@ -57,12 +57,14 @@ from mcap.records import (
 from mcap.stream_reader import CRCValidationError, breakup_chunk
 
 from recordings.convert import required_topics
-from recordings.errors import FormatError, NotMcapError, RecordingError
+from recordings.errors import FormatError, MetadataError, NotMcapError, RecordingError
 from recordings.metadata import (
     LIBRARY_PREFIX,
+    META_RECOVERED,
     META_RIG,
     META_SEGMENT,
     META_SESSION,
+    SEAL_KEY,
     SegmentInfo,
     parse_segment_record,
     parse_session_meta,
@@ -213,6 +215,9 @@ class SegmentScan:
         self._summary_crc = 0
         self._in_summary = False
         self._resync_from: int | None = None
+        self._prev_off: int | None = None  # start of the record before the last yielded
+        self._last_off: int | None = None  # start of the last record yielded
+        self._last_resync = -1
         self.statistics_mismatch: str | None = None
         # from the summary section of a finalized file (loaded at open, CRC-checked)
         self._summary_loaded = False
@@ -253,6 +258,10 @@ class SegmentScan:
         except OSError as exc:
             raise RecordingError(f"{self.path}: cannot read: {exc.strerror or exc}") from exc
         start = self._f.read(len(MAGIC))
+        if len(start) == len(MAGIC) and start != MAGIC and _damaged_magic(start):
+            # one or two flipped bytes in the magic of an otherwise framed file
+            self._add_damage(0, DamageKind.CORRUPT, f"the MCAP magic is damaged ({start!r})")
+            start = MAGIC
         if start == MAGIC:
             self._load_summary()
         if start != MAGIC:
@@ -271,16 +280,20 @@ class SegmentScan:
             self._finish()
             return self
         off, opcode, _, body = first
+        records: Iterator[tuple[int, int, bytes, bytes]] = self._records
         if opcode != Opcode.HEADER:
-            self._add_damage(off, DamageKind.CORRUPT, f"first record is {_opname(opcode)}, "
-                             "not a Header")
-            self._finish()
-            return self
-        header = self._parse(off, opcode, body)
-        if isinstance(header, Header):
-            self.header = header
+            if not self._resynced:
+                self._add_damage(off, DamageKind.CORRUPT, f"first record is "
+                                 f"{_opname(opcode)}, not a Header")
+                self._finish()
+                return self
+            records = _chain_one(first, self._records)  # the framing resumed past it
+        else:
+            header = self._parse(off, opcode, body)
+            if isinstance(header, Header):
+                self.header = header
         # a malformed header is damage; the records after it are still framed
-        for rec in self._records:
+        for rec in records:
             off, opcode, _, body = rec
             if opcode not in (Opcode.METADATA, Opcode.ATTACHMENT):
                 self._pushback = rec
@@ -293,22 +306,52 @@ class SegmentScan:
 
     # ------------------------------------------------------------ checks
     def _check_format(self) -> None:
+        self._drop_unsealed()
         session = self.metadata.get(META_SESSION)
         rig = self.metadata.get(META_RIG)
         if session is not None and (rig is not None or not self.damage):
-            self.meta = parse_session_meta(str(self.path), session, rig)
+            try:
+                self.meta = parse_session_meta(str(self.path), session, rig)
+            except MetadataError as exc:
+                if not (self.damage or self._sealed):
+                    raise
+                # a damaged record of ours: the session's metadata comes from elsewhere
+                self._add_damage(0, DamageKind.CORRUPT, f"session metadata unusable: {exc}")
+                return
             seg = self.metadata.get(META_SEGMENT)
             self.segment_info = parse_segment_record(seg) if seg is not None else None
             return
         ours = self.header is None or self.header.library.startswith(LIBRARY_PREFIX)
         if self.damage and (ours or session is not None):
             return  # our file, damaged inside its metadata: damage, not a format error
+        if ours and (self.metadata or self.attachments):
+            # written by this package, yet its session record is gone (e.g. its name was
+            # hit): damage, the session's metadata comes from another segment
+            self._add_damage(0, DamageKind.CORRUPT, f"no '{META_SESSION}' metadata record "
+                             f"(records present: {', '.join(sorted(self.metadata)) or 'none'})")
+            return
         profile = self.header.profile if self.header is not None else "?"
         library = self.header.library if self.header is not None else "?"
         raise FormatError(
             f"{self.path}: MCAP file but not a topo-nbv recording: no '{META_SESSION}' "
             f"metadata record before the data (profile {profile!r}, written by {library!r})"
         )
+
+    @property
+    def _sealed(self) -> bool:
+        return any(SEAL_KEY in rec for name, rec in self.metadata.items()
+                   if name.startswith("topo_nbv.") and name != META_RECOVERED)
+
+    def _drop_unsealed(self) -> None:
+        """In a file whose records carry seals, one without is damaged (a flipped length
+        inside it moved its keys): dropped like a record whose seal does not match."""
+        if not (self.validate_crcs and self._sealed):
+            return
+        for name in [n for n, rec in self.metadata.items()
+                     if n in (META_SESSION, META_RIG, META_SEGMENT) and SEAL_KEY not in rec]:
+            del self.metadata[name]
+            self._add_damage(0, DamageKind.CRC, f"metadata record {name!r} has lost its "
+                             f"{SEAL_KEY} seal (record ignored)")
 
     @property
     def ours(self) -> bool:
@@ -318,6 +361,7 @@ class SegmentScan:
     def _handle_preamble(self, off: int, opcode: int, body: bytes) -> bool:
         rec = self._parse(off, opcode, body)
         if rec is None:
+            self.request_resync(off)
             return False
         self._handle_side_record(off, body, rec)
         return True
@@ -414,14 +458,65 @@ class SegmentScan:
                 return start
         return None
 
+    def _resume_point(self, off: int, prev: int | None) -> int | None:
+        """The chunk to resume at after damage found at record ``off`` (whose predecessor
+        started at ``prev``). At a chunk's own start the chunk is the damaged record: the
+        next one. Elsewhere the framing may have gone wrong one record earlier (a length
+        that grew swallows what follows): the first chunk after that record, even if it
+        lies before ``off``. Never a chunk at or before an earlier resume point."""
+        starts = self._summary_chunk_starts
+        if not self._summary_loaded:
+            found = self._scan_for_chunk(max(off + 1, self._last_resync + 1))
+            if found is not None:
+                self._last_resync = found
+            return found
+        lo = off if (off in starts or prev is None) else prev
+        for start in starts:
+            if start > lo and start != off and start > self._last_resync:
+                self._last_resync = start
+                return start
+        return None
+
+    def _scan_for_chunk(self, start: int) -> int | None:
+        """Without a summary: the offset of the next record from ``start`` on that is
+        framed exactly like a chunk (opcode, a length within the file, a known
+        compression and a records length that adds up). Random bytes match that with a
+        probability of about 2**-90; the chunk's CRC is checked when it is read."""
+        f = self._f
+        assert f is not None
+        block = 1 << 20
+        head = 64
+        pos = start
+        try:
+            while pos < self.size_bytes - RECORD_HEAD:
+                f.seek(pos)
+                data = f.read(block + head)
+                if not data:
+                    return None
+                i = data.find(b"\x06")
+                while 0 <= i < block:
+                    at = pos + i
+                    cand = data[i:i + head]
+                    if len(cand) < head:
+                        f.seek(at)
+                        cand = f.read(head)
+                    if _looks_like_chunk(cand, at, self.size_bytes):
+                        return at
+                    i = data.find(b"\x06", i + 1)
+                pos += block
+            return None
+        except OSError:
+            return None
+
     def _framing_damage(self, off: int, kind: DamageKind, detail: str) -> int | None:
         """Record framing damage at ``off``; the offset to resume at, or None to stop."""
-        nxt = self._next_chunk_after(off)
+        nxt = self._resume_point(off, self._last_off)
         if nxt is None:
             self._add_damage(off, kind, detail)
             return None
-        self._add_damage(off, DamageKind.CORRUPT, f"{detail}; bytes {off}..{nxt} skipped, "
-                         "reading resumes at the next chunk listed in the summary")
+        how = "listed in the summary" if self._summary_loaded else "found by scanning"
+        self._add_damage(off, DamageKind.CORRUPT, f"{detail}; reading resumes at the next "
+                         f"chunk, at byte {nxt} ({how})")
         self._resynced = True
         return nxt
 
@@ -438,7 +533,8 @@ class SegmentScan:
         off = len(MAGIC)
         while True:
             if self._resync_from is not None:
-                nxt = self._next_chunk_after(self._resync_from)
+                prev = self._prev_off if self._resync_from == self._last_off else None
+                nxt = self._resume_point(self._resync_from, prev)
                 self._resync_from = None
                 if nxt is not None and nxt != off:
                     self._resynced = True
@@ -494,6 +590,7 @@ class SegmentScan:
                     self._summary_crc = zlib.crc32(body, zlib.crc32(head, self._summary_crc))
                 else:
                     self._data_crc = zlib.crc32(body, zlib.crc32(head, self._data_crc))
+            self._prev_off, self._last_off = self._last_off, off
             yield off, opcode, head, body
             off = end
 
@@ -515,7 +612,14 @@ class SegmentScan:
             if opcode == Opcode.MESSAGE:
                 return Message.read(stream, len(body))
             reader = readers.get(opcode)
-            return reader(stream) if reader is not None else _SKIPPED
+            if reader is None:
+                return _SKIPPED
+            rec = reader(stream)
+            if self.ours and stream.count != len(body):
+                # this writer's records hold exactly their fields: a longer record is one
+                # whose length field grew (it swallowed what follows)
+                raise ValueError(f"{len(body) - stream.count} bytes past its fields")
+            return rec
         except Exception as exc:  # untrusted bytes: any parse failure is damage
             self._add_damage(off, DamageKind.CORRUPT,
                              f"malformed {_opname(opcode)} record: {exc!r}")
@@ -753,6 +857,27 @@ class SegmentScan:
 
 
 _SKIPPED = object()
+
+
+def _looks_like_chunk(head: bytes, at: int, size: int) -> bool:
+    """Whether the bytes at ``at`` frame a Chunk record (see ``_scan_for_chunk``)."""
+    if len(head) < 41 or head[0] != Opcode.CHUNK:
+        return False
+    (length,) = struct.unpack_from("<Q", head, 1)
+    if at + RECORD_HEAD + length > size:
+        return False
+    (clen,) = struct.unpack_from("<I", head, 37)
+    if clen not in (0, 3, 4) or len(head) < 41 + clen + 8:
+        return False
+    if head[41:41 + clen] not in (b"", b"lz4", b"zstd"):
+        return False
+    (records_len,) = struct.unpack_from("<Q", head, 41 + clen)
+    return bool(records_len == length - (8 + 8 + 8 + 4 + 4 + clen + 8))
+
+
+def _damaged_magic(start: bytes) -> bool:
+    """At most two of the magic's eight bytes differ: damage, not another file type."""
+    return sum(a != b for a, b in zip(start, MAGIC, strict=True)) <= 2
 
 
 def _claimed_index(chunk: Chunk) -> int | None:

@@ -25,7 +25,7 @@ from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from typing import Any
 
-from recordings.errors import FormatError
+from recordings.errors import FormatError, MetadataError
 from recordings.rig import RigGeometry, RigGeometryError
 from recordings.types import CameraIntrinsics, SessionMeta
 
@@ -144,14 +144,14 @@ def parse_session_meta(
     try:
         version = int(session["format_version"])
     except (KeyError, ValueError) as exc:
-        raise FormatError(f"{source}: session metadata has no valid format_version") from exc
+        raise MetadataError(f"{source}: session metadata has no valid format_version") from exc
     if version > FORMAT_VERSION or version < 1:
         raise FormatError(
             f"{source}: format version {version} is not supported "
             f"(this reader reads versions 1..{FORMAT_VERSION}; upgrade topo-nbv)"
         )
     if rig is None:
-        raise FormatError(f"{source}: no '{META_RIG}' metadata record")
+        raise MetadataError(f"{source}: no '{META_RIG}' metadata record")
     try:
         geometry = RigGeometry.from_json(rig["rig_geometry"])
         intrinsics = intrinsics_from_json(rig.get("intrinsics", ""))
@@ -171,4 +171,4 @@ def parse_session_meta(
             extra=extra,
         )
     except (KeyError, ValueError, TypeError, RigGeometryError) as exc:
-        raise FormatError(f"{source}: malformed session/rig metadata: {exc}") from exc
+        raise MetadataError(f"{source}: malformed session/rig metadata: {exc}") from exc

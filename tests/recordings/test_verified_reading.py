@@ -181,3 +181,35 @@ def test_broken_framing_resumes_at_the_next_chunk_of_the_summary(
         res = recover_file(path, tmp_path / f"{what}-rec.mcap", fsync=False)
         assert res.saved == N - 1
         assert res.damage, what
+
+
+def test_without_a_summary_reading_resumes_at_the_next_chunk_found(
+    ref: tuple[Path, list[Capture]], tmp_path: Path
+) -> None:
+    seg, caps = ref
+    chunks = _chunks(seg)
+    raw = seg.read_bytes()[: chunks[-1][0] + chunks[-1][1]]  # the writer died: no footer
+    start, _ = chunks[2]
+    path = _flip(raw, start + 1 + 4, tmp_path / "nf.mcap")  # capture 2's chunk length
+    got = list(read_file(path))
+    _all_equal_to_written(got, caps)
+    assert [c.index for c in got] == [0, 1, 3, 4, 5]
+    with SegmentScan(path) as scan:
+        list(scan.groups())
+    assert any("found by scanning" in d.detail for d in scan.damage)
+
+
+def test_damaged_magic_and_lost_session_record_name(tmp_path: Path) -> None:
+    d = tmp_path / "rec" / "demo" / "s1"
+    caps = demo_captures(N)
+    write_session(d, caps, captures_per_segment=3)
+    first, _ = list_segments(d)
+    raw = first.read_bytes()
+    _flip(raw, 3, first)  # a byte of the MCAP magic
+    got = list(open_session(d).captures())
+    assert [c.index for c in got] == list(range(N))
+    name = raw.index(b"topo_nbv.session")
+    _flip(raw, name + 10, first)  # the session record's name
+    reader = open_session(d)
+    assert [c.index for c in reader.captures()] == list(range(N))
+    assert any("no 'topo_nbv.session'" in x.detail for x in reader.report.damage)
