@@ -14,6 +14,7 @@ grid and radii the model's; without one the ``fixed`` baseline is used.
 
     python bench/explore_bench.py --model demo-out/report/models/paper-final.pt
     python bench/explore_bench.py --episodes 2 --views 6 --object torus_knot
+    python bench/explore_bench.py --model MODEL --compare   # and the baselines' V, points
 """
 
 from __future__ import annotations
@@ -69,6 +70,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--camera-config", type=Path, default=CAMERA_848)
     ap.add_argument("-o", "--out", type=Path, default=None,
                     help="Keep the episodes here (default: a temporary directory).")
+    ap.add_argument("--compare", action="store_true",
+                    help="Also run one episode per baseline (random, new-surface, fixed) "
+                         "from the same start and print V and points per policy.")
     args = ap.parse_args(argv)
 
     from trainer.explore.client import RigClient, SimServer
@@ -103,6 +107,24 @@ def main(argv: list[str] | None = None) -> int:
                     for k, xs in stages.items():
                         xs.append(s.timing_s.get(k, 0.0))
                     points.append(s.points)
+            compared = []
+            if args.compare:
+                names = (["model"] if args.model else []) + ["random", "new-surface", "fixed"]
+                grid = None
+                if args.model:  # the baselines on the model's grid: the same first view
+                    from trainer.policy.checkpoint import Checkpoint
+
+                    g = Checkpoint.load(args.model).config.grid
+                    grid = (g.n_yaw, g.n_pitch)
+                for name in names:
+                    cfg = ExploreConfig(
+                        out=root / f"compare-{name}", rig_url=server.url,
+                        model=args.model if name == "model" else None, policy=name,
+                        views=args.views, patience=args.views, start_yaw_ticks=2048,
+                        start_pitch_ticks=2048, grid=None if name == "model" else grid,
+                        echo=lambda text: None)
+                    res = run(cfg)
+                    compared.append((name, res.steps))
             with RigClient(server.url) as client:
                 for _ in range(50):
                     client.request("status")
@@ -128,6 +150,13 @@ def main(argv: list[str] | None = None) -> int:
     rtt_med = statistics.median(rtt)
     print(f"status round trip: {_median_ms(rtt)} "
           f"[target < 2 ms: {'met' if rtt_med < 0.002 else 'MISSED'}]")
+    if compared:
+        print(f"\npolicies from the same first view ({args.views} views each; V = "
+              "alpha * sum beta1 - (1 - alpha) * sum beta0 of the union):")
+        print(f"  {'policy':<12} {'V per step':<48} {'points':>7}")
+        for name, steps in compared:
+            vs = " ".join(f"{s.value:.0f}" for s in steps)
+            print(f"  {name:<12} {vs:<48} {steps[-1].points:>7}")
     print(f"after: {_load()}")
     return 0
 
