@@ -358,3 +358,27 @@ def test_tcp_needs_a_token_and_checks_it(tmp_path: Path) -> None:
     finally:
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(60) == 0
+
+
+def test_an_episode_held_by_another_process_and_a_second_server_are_refused(
+        server: Server, tmp_path: Path) -> None:
+    from daemon.running import session_lock_for
+
+    with session_lock_for(server.out / OBJECT / "ep-held"):
+        c = server.client()
+        r = c.rq("open", episode="ep-held")
+        assert r["error"]["code"] == "locked" and "in use by PID" in r["error"]["message"]
+        c.rq("bye")
+        c.close()
+    cam = write_small_camera_toml(tmp_path / "cam.toml")
+    second = subprocess.run([NBV_CAPTURE, "serve", "--sim", "--object", OBJECT, "--out",
+                             str(tmp_path / "out"), "--socket", str(server.socket),
+                             "--camera-config", str(cam)],
+                            check=False, capture_output=True, text=True, timeout=120)
+    assert second.returncode == 75, second.stderr
+    assert "another server is listening" in second.stderr
+    assert server.proc.poll() is None and server.socket.exists()  # the first one serves on
+    d = server.client()
+    assert d.rq("status")["ok"]
+    d.rq("bye")
+    d.close()

@@ -419,6 +419,9 @@ def _run_episode(cfg: ExploreConfig, url: str, episode_id: str,
     except RigError as exc:
         raise ExploreError(f"rig server {url}: {exc}") from exc
     try:
+        if existing is not None and existing.get("object") not in (None, hello.get("object")):
+            raise ConfigError(f"episode {episode_id} explores {existing.get('object')!r}; the "
+                              f"rig server at {url} has {hello.get('object')!r} on it")
         rig = RigGeometry.from_dict(hello["rig"])
         ep = _Episode(cfg, rig)
         try:
