@@ -108,3 +108,32 @@ def test_resume_refused_by_the_file_system_is_a_message(tmp_path: Path,
     assert result.exit_code == 1, result.output
     assert isinstance(result.exception, SystemExit)  # no traceback
     assert "Permission denied" in result.output and ".recovering" in result.output
+
+
+def _unit(path: Path) -> dict[str, dict[str, list[str]]]:
+    sections: dict[str, dict[str, list[str]]] = {}
+    current: dict[str, list[str]] = {}
+    for raw in path.read_text().splitlines():
+        line = raw.strip()
+        if not line or line.startswith("#"):
+            continue
+        if line.startswith("["):
+            current = sections.setdefault(line.strip("[]"), {})
+            continue
+        key, _, value = line.partition("=")
+        current.setdefault(key, []).append(value)
+    return sections
+
+
+def test_serve_unit_follows_the_capture_unit_conventions() -> None:
+    root = Path(__file__).resolve().parents[2] / "systemd"
+    serve = _unit(root / "nbv-capture-serve@.service")
+    capture = _unit(root / "nbv-capture@.service")
+    for key in ("Type", "NotifyAccess", "DynamicUser", "StateDirectory", "RuntimeDirectory",
+                "WatchdogSec", "KillSignal", "KillMode", "Restart", "RestartPreventExitStatus",
+                "ProtectSystem", "NoNewPrivileges"):
+        assert serve["Service"][key] == capture["Service"][key], key
+    exec_start = serve["Service"]["ExecStart"][0]
+    assert " serve --object %i " in exec_start and "--socket-group" in exec_start
+    assert "nbv-capture@%i.service" in serve["Unit"]["Conflicts"][0]  # one user of the rig
+
