@@ -72,8 +72,7 @@ from daemon import __version__
 from daemon.errors import DaemonError
 from daemon.notify import SdNotifier
 from daemon.rig import Rig, describe
-from daemon.schedule import GENERATOR_NAME, PoseSchedule, PoseSpace, ScheduleKind
-from daemon.seeds import SEED_LIMIT
+from daemon.schedule import GENERATOR_NAME, MAX_SEED, PoseSchedule, PoseSpace, ScheduleKind
 from daemon.status import DaemonState, StatusSnapshot, status_path, write_status
 from recordings.mcapio import DamageKind
 from recordings.reader import SegmentReport
@@ -132,8 +131,9 @@ class SessionConfig:
             raise ValueError(f"object name {self.object_name!r} is not a valid directory name")
         if self.poses < 1:
             raise ValueError(f"--poses must be >= 1, got {self.poses}")
-        if not 0 <= self.seed < SEED_LIMIT:
-            raise ValueError(f"--seed must be within 0..{SEED_LIMIT - 1}, got {self.seed}")
+        if not 0 <= self.seed <= MAX_SEED:
+            raise ValueError(f"--seed must be within 0..2**64-1 (the schedule's range), got "
+                             f"{self.seed}")
         if self.captures_per_segment < 1:
             raise ValueError(
                 f"--captures-per-segment must be >= 1, got {self.captures_per_segment}"
