@@ -646,7 +646,11 @@ def readonly_cases(work: Path, n: int) -> Iterator[Case]:
         try:
             if name == "session directory on resume":
                 proc = cli.start()
-                time.sleep(4.0)
+                deadline = time.monotonic() + cli.timeout_s
+                while (proc.poll() is None and time.monotonic() < deadline
+                       and not any(session_dir(cli.out).glob("segment-*.mcap"))):
+                    time.sleep(0.05)
+                time.sleep(0.3)  # into the first captures
                 proc.send_signal(signal.SIGKILL)
                 cli.finish(proc)
                 sdir = session_dir(cli.out)
@@ -808,7 +812,8 @@ def config_cases(work: Path) -> Iterator[Case]:
         for label, cam_text, extra in (
                 ("CLI camera depth_units_m = 1e-6", "[device]\ndepth_units_m = 1e-6\n", ()),
                 ("CLI camera ppx = nan", "[sim]\nppx = nan\n", ()),
-                ("CLI --sim-speed nan", SMALL_CAMERA, ("--sim-speed", "nan"))):
+                ("CLI --sim-speed nan", SMALL_CAMERA, ("--sim-speed", "nan")),
+                ("CLI --poses 1000000000", SMALL_CAMERA, ("--poses", "1000000000"))):
             cli.camera.write_text(cam_text)
             t0 = time.monotonic()
             code, err = cli.run(*extra)

@@ -26,6 +26,9 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from daemon.errors import DaemonError
+from daemon.schedule import MAX_POSES, check_pose_count
+
 STATUS_VERSION = 1
 
 
@@ -67,6 +70,10 @@ class StatusSnapshot:
     updated_ns: int = 0
     message: str = ""
     version: int = STATUS_VERSION
+
+    def __post_init__(self) -> None:
+        if self.planned > MAX_POSES:  # a session of this size is refused (issue 19.6)
+            check_pose_count(self.planned)
 
     # --------------------------------------------------------------- JSON
     def to_json(self) -> str:
@@ -202,14 +209,14 @@ def _claim_link(link: Path, own: Path, snapshot: StatusSnapshot) -> None:
         if target.name == own.name:
             return
         holder: StatusSnapshot | None = None
-        with contextlib.suppress(OSError, ValueError, KeyError, TypeError):
+        with contextlib.suppress(OSError, ValueError, KeyError, TypeError, DaemonError):
             holder = read_status(target)
         if (holder is not None and holder.session_dir != snapshot.session_dir
                 and pid_alive(holder.pid) and holder.state.value not in _TERMINAL):
             return  # a second live session of the object keeps to its own file
     elif link.exists():
         # A plain file (an older version's layout): keep its content as its session's file.
-        with contextlib.suppress(OSError, ValueError, KeyError, TypeError):
+        with contextlib.suppress(OSError, ValueError, KeyError, TypeError, DaemonError):
             old = read_status(link)
             keep = session_status_path(link.parent, old.object_name, old.session_dir)
             if keep != own and not keep.exists():
@@ -248,7 +255,7 @@ def list_status(run_dir: Path, object_name: str | None = None) -> list[StatusSna
     for p in sorted(Path(run_dir).glob(f"*{STATUS_SUFFIX}")):
         if p.is_symlink():
             continue
-        with contextlib.suppress(OSError, ValueError, KeyError, TypeError):
+        with contextlib.suppress(OSError, ValueError, KeyError, TypeError, DaemonError):
             snap = read_status(p)
             if object_name is None or snap.object_name == object_name:
                 out.append(snap)

@@ -257,13 +257,13 @@ class DxlEmulator:
         except (EOFError, OSError):
             return False  # the parent is gone
         if name == "stop":
-            control.send(("ok", None))
+            _reply(control, ("ok", None))
             return False
         try:
-            control.send(("ok", self.command(name, dict(kwargs))))
+            answer: tuple[str, Any] = ("ok", self.command(name, dict(kwargs)))
         except Exception as exc:  # report to the caller, keep serving
-            control.send(("err", f"{type(exc).__name__}: {exc}"))
-        return True
+            answer = ("err", f"{type(exc).__name__}: {exc}")
+        return _reply(control, answer)
 
     def close(self) -> None:
         for fd in (self._master, self._slave):
@@ -271,11 +271,21 @@ class DxlEmulator:
                 os.close(fd)
 
 
+def _reply(control: Connection, message: tuple[str, Any]) -> bool:
+    """Send to the owner; False when it is gone (killed: the emulator then just ends)."""
+    try:
+        control.send(message)
+    except (OSError, EOFError):  # BrokenPipeError, ConnectionResetError, ...
+        return False
+    return True
+
+
 def _child_main(control_fd: int) -> None:
     """Entry point of the emulator process: the spec arrives on the control channel.
 
     Ctrl-C in the terminal must not kill the emulator under the daemon: the owning
-    :class:`EmulatorProcess` stops it (a "stop" call, else SIGTERM).
+    :class:`EmulatorProcess` stops it (a "stop" call, else SIGTERM). When the owner dies
+    (SIGKILL), the control channel closes and the emulator ends quietly.
     """
     import signal
 
@@ -283,11 +293,16 @@ def _child_main(control_fd: int) -> None:
     conn = Connection(control_fd)
     try:
         spec = conn.recv()
+    except (OSError, EOFError):
+        return  # the owner is gone before it sent the spec
+    try:
         emulator = DxlEmulator(spec)
     except Exception as exc:
-        conn.send(("err", f"{type(exc).__name__}: {exc}"))
+        _reply(conn, ("err", f"{type(exc).__name__}: {exc}"))
         return
-    conn.send(("ready", emulator.port))
+    if not _reply(conn, ("ready", emulator.port)):
+        emulator.close()
+        return
     try:
         emulator.serve(conn)
     except KeyboardInterrupt:

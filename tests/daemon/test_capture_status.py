@@ -112,3 +112,16 @@ def test_a_dead_holder_and_an_old_plain_file_are_taken_over(tmp_path: Path) -> N
     write_status(path, third)
     assert read_status(path).session_dir == third.session_dir
     assert len(list_status(tmp_path)) == 3
+
+
+def test_a_status_of_a_huge_plan_is_refused_like_the_plan() -> None:
+    """Issue 19.6: the session's status is built before its index list; a plan beyond
+    MAX_POSES stops there with the --poses message (exit 2 in the CLI)."""
+    import pytest
+
+    from daemon.errors import ConfigError
+    from daemon.schedule import MAX_POSES
+
+    assert snapshot(planned=MAX_POSES).planned == MAX_POSES
+    with pytest.raises(ConfigError, match=r"--poses = 1000000000 is outside 1\.\.1,000,000"):
+        snapshot(planned=10**9)

@@ -429,3 +429,20 @@ def test_time_scale_must_be_a_finite_positive_factor(scale: float) -> None:
         dxl_emulator.EmulatorSpec((VirtualMotorSpec(1),), time_scale=scale)
     with pytest.raises(ConfigError, match=r"--sim-speed = .* is outside"):
         SimRig(load_rig_config(), None, RigGeometry(), "bunny", sim_speed=scale)  # type: ignore[arg-type]
+
+
+def test_child_ends_quietly_when_its_owner_is_gone() -> None:
+    """A SIGKILLed daemon leaves its emulator child: no traceback, a clean exit."""
+    import socket
+    import sys
+
+    parent, child = socket.socketpair()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "daemon.sim.dxl_emulator", "--control-fd", str(child.fileno())],
+        pass_fds=(child.fileno(),), stderr=subprocess.PIPE, text=True)
+    child.close()
+    conn = Connection(parent.detach())
+    conn.send(dxl_emulator.EmulatorSpec((VirtualMotorSpec(1),)))
+    conn.close()  # the owner dies before the emulator reports ready
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 0 and "Traceback" not in err, err
