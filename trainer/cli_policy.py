@@ -21,6 +21,9 @@ _T = TypeVar("_T")
 
 _user_errors = user_errors  # trainer/recording errors: one line, exit 2 for bad input
 
+MAX_COUNT = 10**7  # cycles, batches: more would run for months
+SEED = click.IntRange(0, 2**63 - 1)  # what torch.manual_seed takes
+
 
 def _csv(value: str | None) -> tuple[str, ...] | None:
     if value is None:
@@ -57,12 +60,14 @@ def _train_options(f: Callable[..., Any]) -> Callable[..., Any]:
                      help="paper: the paper's protocol, trained on the rewards of all "
                           "actions (default). online: a true bandit, only the reward of "
                           "the action taken, epsilon-greedy."),
-        click.option("--cycles", type=int, default=None, help="Train/test cycles [1000]."),
-        click.option("--train-batches", type=int, default=None,
+        click.option("--cycles", type=click.IntRange(1, MAX_COUNT), default=None,
+                     help="Train/test cycles [1000]."),
+        click.option("--train-batches", type=click.IntRange(1, MAX_COUNT), default=None,
                      help="Training batches per cycle [512]."),
-        click.option("--test-batches", type=int, default=None,
+        click.option("--test-batches", type=click.IntRange(1, MAX_COUNT), default=None,
                      help="Test batches per cycle, epsilon = 0 [512]."),
-        click.option("--batch-size", type=int, default=None, help="States per batch [64]."),
+        click.option("--batch-size", type=click.IntRange(1, MAX_COUNT), default=None,
+                     help="States per batch [64]."),
         click.option("--lr", "learning_rate", type=FiniteFloat(), default=None,
                      help="Adam learning rate [1e-3]."),
         click.option("--weight-decay", type=FiniteFloat(), default=None,
@@ -72,8 +77,8 @@ def _train_options(f: Callable[..., Any]) -> Callable[..., Any]:
         click.option("--dropout", type=FiniteFloat(), default=None, help="Dropout rate [0.2]."),
         click.option("--alpha", type=FiniteFloat(), default=None,
                      help="Weight of beta1 against beta0 in the value V [0.15]."),
-        click.option("--seed", type=int, default=None, help="Seed of every RNG [0]."),
-        click.option("--threads", "num_threads", type=int, default=None,
+        click.option("--seed", type=SEED, default=None, help="Seed of every RNG [0]."),
+        click.option("--threads", "num_threads", type=click.IntRange(1, 1024), default=None,
                      help="torch CPU threads [1: fastest for this small network]."),
         click.option("--objects", type=str, default=None,
                      help="Comma-separated objects to train on [all but held-out]."),
@@ -95,7 +100,7 @@ def _train_options(f: Callable[..., Any]) -> Callable[..., Any]:
                      default=None, help="Online mode: shape of the decay [linear]."),
         click.option("--allow-same-view/--no-same-view", default=None,
                      help="Whether the initial bucket itself may be chosen [no]."),
-        click.option("--checkpoint-every", type=int, default=None,
+        click.option("--checkpoint-every", type=click.IntRange(1, MAX_COUNT), default=None,
                      help="Save the checkpoint every N cycles [25]."),
         click.option("--resume", is_flag=True,
                      help="Continue the run saved in --out with its configuration; "
@@ -123,6 +128,9 @@ def train_cmd(**kw: Any) -> None:
     out: Path = kw["out"]
     with _user_errors():
         hidden = _csv(kw["hidden"])
+        if hidden is not None and not all(h.isdigit() for h in hidden):
+            raise click.BadParameter(f"expected comma-separated layer sizes, got "
+                                     f"{kw['hidden']!r}", param_hint="--hidden")
         overrides: dict[str, Any] = {
             "db": kw["db"],
             "mode": kw["mode"],
@@ -198,12 +206,13 @@ def train_cmd(**kw: Any) -> None:
               help="New-surface baseline: a point is new farther than this, m [0.002].")
 @click.option("--coverage-voxel", "coverage_voxel_m", type=FiniteFloat(), default=None,
               help="Coverage gain: voxel size of the surface, m [0.005].")
-@click.option("--top-k", type=int, default=None, help="k of the top-k hit rate [5].")
-@click.option("--max-states", "max_states_per_split", type=int, default=None,
+@click.option("--top-k", type=click.IntRange(min=1), default=None,
+              help="k of the top-k hit rate [5].")
+@click.option("--max-states", "max_states_per_split", type=click.IntRange(min=1), default=None,
               help="Evaluate at most this many (seeded) states per split [all].")
-@click.option("--heatmaps", "n_heatmaps", type=int, default=None,
+@click.option("--heatmaps", "n_heatmaps", type=click.IntRange(0, 1000), default=None,
               help="Heatmaps of sample states in the report [4].")
-@click.option("--seed", type=int, default=None, help="Seed (random baseline, samples) [0].")
+@click.option("--seed", type=SEED, default=None, help="Seed (random baseline, samples) [0].")
 @click.option("--json", "as_json", is_flag=True, help="Print metrics as JSON.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar.")
 def eval_cmd(model: Path, as_json: bool, quiet: bool, **kw: Any) -> None:
@@ -252,12 +261,12 @@ def eval_cmd(model: Path, as_json: bool, quiet: bool, **kw: Any) -> None:
 @click.option("--recording", type=click.Path(path_type=Path), default=None,
               help="Take the initial view from this recording instead (a session "
                    "directory or one segment file).")
-@click.option("--capture", "capture_index", type=int, default=None,
+@click.option("--capture", "capture_index", type=click.IntRange(min=0), default=None,
               help="Capture index in --recording.")
 @click.option("--frame", type=click.Choice(["camera", "object"]), default="camera",
               show_default=True,
               help="Frame of --cloud: as captured (camera) or already in the object frame.")
-@click.option("--top-k", type=int, default=5, show_default=True,
+@click.option("--top-k", type=click.IntRange(min=1), default=5, show_default=True,
               help="How many ranked views to show.")
 @click.option("--json", "as_json", is_flag=True, help="Print the prediction as JSON.")
 def predict_cmd(*, model: Path, cloud: Path | None, yaw_ticks: float | None,
