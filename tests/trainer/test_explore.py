@@ -278,6 +278,14 @@ def test_patience_counts_steps_without_improvement() -> None:
 
 
 def test_bad_input_exits_2_with_a_message(tmp_path: Path) -> None:
+    from click.testing import CliRunner
+
+    from trainer.cli import main
+
+    def invoke(*args: str) -> tuple[int, str, BaseException | None]:
+        r = CliRunner().invoke(main, ["explore", "-o", str(tmp_path / "e"), *args])
+        return r.exit_code, r.output, r.exception
+
     cases: list[tuple[list[str], str]] = [
         (["--sim", "--object", OBJECT], "--model"),
         (["--rig", "unix:///nowhere", "--policy", "fixed", "--resume"], "no episode"),
@@ -287,15 +295,12 @@ def test_bad_input_exits_2_with_a_message(tmp_path: Path) -> None:
         (["--rig", "unix:///x", "--policy", "fixed", "--views", "0"], "--views"),
     ]
     for args, needle in cases:
-        r = subprocess.run(explore_cmd(tmp_path / "e", *args), check=False,
-                           capture_output=True, text=True, timeout=60)
-        assert r.returncode == 2, (args, r.stderr)
-        assert needle in r.stderr, (args, r.stderr)
-        assert "Traceback" not in r.stderr
-    r = subprocess.run(explore_cmd(tmp_path / "e", "--rig", "unix:///nowhere/rig.sock",
-                                   "--policy", "fixed"), check=False, capture_output=True,
-                       text=True, timeout=60)
-    assert r.returncode == 1 and "cannot connect" in r.stderr and "Traceback" not in r.stderr
+        code, output, exc = invoke(*args)
+        assert code == 2, (args, output)
+        assert needle in output, (args, output)
+        assert isinstance(exc, SystemExit), (args, exc)  # a message, no traceback
+    code, output, exc = invoke("--rig", "unix:///nowhere/rig.sock", "--policy", "fixed")
+    assert code == 1 and "cannot connect" in output and isinstance(exc, SystemExit)
 
 
 def test_a_torn_last_step_line_is_dropped_and_rewritten(tmp_path: Path) -> None:
