@@ -38,7 +38,7 @@ def _ticks_pair(text: str | None, option: str) -> tuple[int, int] | None:
 
 
 @click.command("explore")
-@click.option("--rig", "rig_url", default=None, metavar="URL",
+@click.option("--rig", "rig_url", default=None, metavar="URL", envvar="NBV_RIG", show_envvar=True,
               help="The rig server: unix:///run/nbv-capture/rig.sock or tcp://HOST:PORT.")
 @click.option("--sim", is_flag=True, help="Start an emulated rig server (nbv-capture serve "
               "--sim) for --object and record into OUT/recordings.")
@@ -91,7 +91,12 @@ def explore_cmd(  # noqa: PLR0917 - one parameter per click option
     from trainer.explore.loop import ExploreError, run
 
     if sim and rig_url:
-        raise click.UsageError("--sim starts its own rig server; drop --rig")
+        from click.core import ParameterSource
+
+        source = click.get_current_context().get_parameter_source("rig_url")
+        if source is not ParameterSource.ENVIRONMENT:
+            raise click.UsageError("--sim starts its own rig server; drop --rig")
+        rig_url = None  # $NBV_RIG names the real rig; --sim does without it
     if sim and not object_name:
         raise click.UsageError("--sim needs --object NAME")
     if object_name and not sim:
