@@ -467,7 +467,7 @@ def _loop(cfg: ExploreConfig, ep: _Episode, client: RigClient,
     stale = _stale_count(cfg, ep.steps)
     while True:
         if len(ep.steps) >= cfg.views:
-            return f"{cfg.views} views taken"
+            return f"{cfg.views} view(s) taken"
         if stale >= cfg.patience:
             return (f"no improvement of V or of the point count for {cfg.patience} "
                     "step(s) (--patience)")
