@@ -28,7 +28,6 @@ from numpy.typing import NDArray
 
 from trainer.actions import ActionGrid
 from trainer.errors import ConfigError
-from trainer.policy.geometry import angle_matrix_deg, view_directions
 
 POLICY_NAMES = ("model", "random", "new-surface", "fixed")
 _FACING_COS = math.cos(math.radians(60.0))
@@ -63,6 +62,8 @@ class Policy(Protocol):
 
 
 def _nearest_allowed(grid: ActionGrid, target: int, allowed: NDArray[np.bool_]) -> int:
+    from trainer.policy.geometry import angle_matrix_deg  # scipy: only when needed
+
     if allowed[target]:
         return target
     angles = angle_matrix_deg(grid)[target]
@@ -101,6 +102,8 @@ class NewSurfacePolicy:
     def seen_fraction(self, grid: ActionGrid, union_m: NDArray[np.float64]
                       ) -> NDArray[np.float64]:
         """(A,) fraction of the union's points facing each bucket's camera."""
+        from trainer.policy.geometry import view_directions
+
         pts = np.asarray(union_m, dtype=np.float64)
         if pts.shape[0] == 0:
             return np.zeros(grid.n_actions)
