@@ -486,11 +486,11 @@ def plot_cmd(path: Path, output: Path) -> None:
 @main.command("synth")
 @click.argument("root", type=click.Path(file_okay=False, path_type=Path))
 @click.option("--object", "object_name", default="demo", show_default=True)
-@click.option("--captures", type=click.IntRange(min=0), default=20, show_default=True)
-@click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--size", type=(int, int), default=(64, 48), show_default=True,
-              help="Depth frame width and height.")
-@click.option("--points", type=click.IntRange(min=0), default=500, show_default=True)
+@click.option("--captures", type=click.IntRange(0, 100_000), default=20, show_default=True)
+@click.option("--seed", type=click.IntRange(0, 2**63 - 1), default=0, show_default=True)
+@click.option("--size", type=(click.IntRange(1, 4096), click.IntRange(1, 4096)),
+              default=(64, 48), show_default=True, help="Depth frame width and height.")
+@click.option("--points", type=click.IntRange(0, 1_000_000), default=500, show_default=True)
 @click.option("--failed-every", type=click.IntRange(min=0), default=0, show_default=True,
               help="Record every k-th capture as FAILED (0: none).")
 @click.option("--per-segment", type=click.IntRange(min=1), default=500, show_default=True)

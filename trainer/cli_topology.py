@@ -134,7 +134,7 @@ def betti_command(
 )
 @click.option(
     "--workers",
-    type=click.IntRange(min=1),
+    type=click.IntRange(1, 1024),
     default=None,
     help="Local worker processes [default: every core].",
 )

@@ -31,7 +31,7 @@ def view_store_options(func: F) -> F:
         ),
         click.option(
             "--views-per-bucket",
-            type=click.IntRange(min=1),
+            type=click.IntRange(1, 64),
             default=1,
             show_default=True,
             help="Captures kept per bucket (the nearest to its centre first).",
@@ -52,14 +52,14 @@ def view_store_options(func: F) -> F:
         ),
         click.option(
             "--yaw-buckets",
-            type=click.IntRange(min=1),
+            type=click.IntRange(1, 720),
             default=20,
             show_default=True,
             help="Yaw buckets (over the full turn).",
         ),
         click.option(
             "--pitch-buckets",
-            type=click.IntRange(min=1),
+            type=click.IntRange(1, 360),
             default=10,
             show_default=True,
             help="Pitch buckets (over the pitch limits).",
