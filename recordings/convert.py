@@ -397,6 +397,10 @@ def capture_from_messages(
     """Rebuild a :class:`Capture` from its decoded messages (depth optional)."""
     ok = int(capture_msg.status) == STATUS_OK
     points = points_from_msg(cloud_msg) if cloud_msg is not None else np.zeros((0, 3), np.float32)
+    if ok and cloud_msg is not None and int(capture_msg.point_count) != points.shape[0]:
+        raise ValueError(f"capture {int(capture_msg.index)}: the capture message states "
+                         f"{int(capture_msg.point_count)} points, its cloud holds "
+                         f"{points.shape[0]}")
     depth = depth_from_msg(depth_msg) if depth_msg is not None else None
     intr = (
         intrinsics_from_msg(camera_info_msg, float(capture_msg.depth_scale_m))
