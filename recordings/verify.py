@@ -45,7 +45,12 @@ def verify(path: Path) -> VerifyResult:
                 hint = " (writer died or still writing; `nbv-rec recover` rebuilds the file)"
             res.problems.append(d.describe() + hint)
         for inc in seg.incomplete:
-            which = "capture of unknown index" if inc.index is None else f"capture {inc.index}"
+            if inc.index is not None:
+                which = f"capture {inc.index}"
+            elif inc.claimed_index is not None:
+                which = f"capture {inc.claimed_index}? (the index its damaged chunk claims)"
+            else:
+                which = "capture of unknown index"
             res.problems.append(f"{seg.path}: incomplete {which} at byte {inc.offset}: "
                                 f"{inc.reason}")
         if seg.statistics_mismatch:
