@@ -397,6 +397,13 @@ def load_camera_config(path: Path | None = None,
         cfg = dataclasses.replace(cfg, device=dataclasses.replace(cfg.device, preset_file=preset))
     if cfg.device.preset_file is not None and not cfg.device.preset_file.exists():
         raise ConfigError(f"{path}: [device] preset_file {cfg.device.preset_file} does not exist")
+    if cfg.device.preset_file is not None:
+        from daemon.camera.preset import load_preset
+
+        try:
+            load_preset(cfg.device.preset_file)  # checked now, not at the first connect
+        except ConfigError as exc:
+            raise ConfigError(f"{path}: [device] preset_file: {exc}") from None
     cfg = dataclasses.replace(cfg, source_path=path)
     check_visibility(cfg, geometry)
     return cfg

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -63,12 +64,31 @@ def load_preset(path: Path) -> CameraPreset:
         isinstance(v, int | float) and not isinstance(v, bool) for v in options.values()
     ):
         raise ConfigError(f"camera preset {path}: options must map option names to numbers")
+    _check_options(path, options)
     advanced = data.get("advanced_mode", {})
     if not isinstance(advanced, dict):
         raise ConfigError(f"camera preset {path}: advanced_mode must be an object")
     return CameraPreset(name=str(data.get("name", Path(path).stem)), visual_preset=visual,
                         options={str(k): float(v) for k, v in options.items()},
                         advanced_mode=advanced)
+
+
+def _check_options(path: Path, options: dict[str, float]) -> None:
+    """Finite values, within the ranges of firmware_config/camera/limits.toml
+    ([preset.options]) for the options listed there."""
+    from daemon.camera.config import limits
+
+    known = limits().get("preset.options", {})
+    for name, value in options.items():
+        limit = known.get(name)
+        try:
+            if limit is not None:
+                limit.check(float(value))
+            elif not math.isfinite(float(value)):
+                raise ConfigError(f"[preset.options] {name} = {value!r} is not a finite number")
+        except ConfigError as exc:
+            message = str(exc).replace("[preset.options] ", "options.", 1)
+            raise ConfigError(f"camera preset {path}: {message}") from None
 
 
 def apply_preset(device: Any, preset: CameraPreset, wait_s: float) -> Any:

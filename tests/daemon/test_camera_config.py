@@ -185,7 +185,8 @@ def test_every_field_of_every_table_has_a_range() -> None:
             limit = cls.limit_for(f.name)
             assert limit is not None, f"{cls.__name__}.{f.name} has no range"
             known.add(tuple(cls._KEYS.get(f.name, (cls._TABLE, f.name))))  # type: ignore[arg-type]
-    listed = {(t, k) for t, keys in cc.limits().items() for k in keys}
+    listed = {(t, k) for t, keys in cc.limits().items() for k in keys
+              if t != "preset.options"}  # options of preset files, not config fields
     assert listed == known
 
 
@@ -199,3 +200,21 @@ def test_visibility_follows_the_rig_geometry(tmp_path: Path) -> None:
         check_visibility(cfg, far)
     with pytest.raises(ConfigError, match=r"depth_units_m = 1\.2e-05"):
         load_camera_config(cfg.source_path, far)
+
+
+@pytest.mark.parametrize(("options", "match"), [
+    ('{"exposure": 1}', r"options\.exposure = 1\.0 is out of range 20\.\.165000"),
+    ('{"laser_power": 1e9}', r"options\.laser_power = 1000000000\.0 is out of range"),
+    ('{"gain": NaN}', r"options\.gain = nan is not a finite number"),
+    ('{"some_other_option": Infinity}', r"some_other_option = inf is not a finite number"),
+])
+def test_preset_options_are_checked_when_the_config_is_loaded(
+        tmp_path: Path, options: str, match: str) -> None:
+    preset = tmp_path / "p.json"
+    preset.write_text(f'{{"format": "{PRESET_FORMAT}", "options": {options}}}')
+    with pytest.raises(ConfigError, match=match):
+        load_preset(preset)
+    cam = _write(tmp_path, '[device]\npreset_file = "p.json"\n')
+    with pytest.raises(ConfigError, match=match) as info:
+        load_camera_config(cam)  # at load, not at the first connect of the real camera
+    assert str(cam) in str(info.value) and str(preset) in str(info.value)
