@@ -795,8 +795,14 @@ def config_cases(work: Path) -> Iterator[Case]:
         return case
 
     root = Path(tempfile.mkdtemp(dir=work))
+    presets = {"dark.json": '{"exposure": 1}', "nan.json": '{"laser_power": NaN}'}
+    for fname, options in presets.items():
+        (root / fname).write_text(
+            f'{{"format": "topo-nbv-camera-preset", "options": {options}}}')
+    bad = [*CAMERA_BAD, (f'[device]\npreset_file = "{root / "dark.json"}"\n', "exposure"),
+           (f'[device]\npreset_file = "{root / "nan.json"}"\n', "laser_power")]
     try:
-        for i, (text, key) in enumerate(CAMERA_BAD):
+        for i, (text, key) in enumerate(bad):
             path = root / f"cam{i}.toml"
             path.write_text(text)
             yield expect_refusal(Case("bad configs", f"camera {text.strip()[:40]!r}"),
