@@ -244,8 +244,13 @@ def _replace_file(path: Path, snapshot: StatusSnapshot) -> None:
 
 
 def read_status(path: Path) -> StatusSnapshot:
+    """The snapshot in ``path``; OSError when unreadable, ValueError (naming the file) when
+    it is not a valid status (malformed JSON, unknown state, an impossible plan)."""
     data = json.loads(Path(path).read_text(encoding="utf-8"))
-    return StatusSnapshot.from_dict(data)
+    try:
+        return StatusSnapshot.from_dict(data)
+    except DaemonError as exc:
+        raise ValueError(f"{path}: {exc}") from exc
 
 
 def list_status(run_dir: Path, object_name: str | None = None) -> list[StatusSnapshot]:

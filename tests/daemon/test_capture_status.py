@@ -125,3 +125,15 @@ def test_a_status_of_a_huge_plan_is_refused_like_the_plan() -> None:
     assert snapshot(planned=MAX_POSES).planned == MAX_POSES
     with pytest.raises(ConfigError, match=r"--poses = 1000000000 is outside 1\.\.1,000,000"):
         snapshot(planned=10**9)
+
+
+def test_an_impossible_status_file_is_a_value_error_naming_it(tmp_path: Path) -> None:
+    import pytest
+
+    path = tmp_path / "mug.status.json"
+    data = json.loads(snapshot().to_json())
+    data["planned"] = 10**9
+    path.write_text(json.dumps(data))
+    with pytest.raises(ValueError, match=r"mug\.status\.json"):
+        read_status(path)
+    assert list_status(tmp_path) == []  # skipped, not a crash of `nbv-capture status`
