@@ -768,6 +768,7 @@ MOTOR_BAD: list[tuple[str, str, str]] = [
     ("max_position_limit = 3072", "max_position_limit = 5000", "max_position_limit"),
     ("min_position_limit = 1024", "min_position_limit = 3500", "min_position_limit"),
     ("operating_mode = 3", "operating_mode = 4", "operating_mode"),
+    ("drive_mode = 0", "drive_mode = 1", "drive_mode"),
     ("shutdown = 52", "present_position = 5", "present_position"),
     ("shutdown = 52", "baud_rate = 3", "baud_rate"),
     ("model = \"XL430-W250\"", "model = \"AX-12A\"", "model"),

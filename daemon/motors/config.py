@@ -28,6 +28,7 @@ from daemon.motors.control_table import (
 DEFAULT_RIG_CONFIG = MOTOR_CONFIG_DIR / "rig.toml"
 ROLES = ("yaw", "pitch")
 POSITION_CONTROL_MODE = 3
+DRIVE_MODE_REVERSE = 0x01  # Drive Mode bit 0
 #: A tolerance above this records poses far from their goal as reached (a yaw bucket of
 #: the 20 x 10 grid is 205 ticks wide).
 MAX_TOLERANCE_TICKS = 200
@@ -278,6 +279,13 @@ def _read_motor(role: str, section: _Reader) -> MotorConfig:
             "settings.min_position_limit",
             f"{lo} is above max_position_limit {hi} (allowed range 0..{hi})",
         )
+    drive = cfg.value("Drive Mode")
+    if drive & DRIVE_MODE_REVERSE:
+        raise motor.error(
+            "settings.drive_mode",
+            f"{drive} sets bit 0 (reverse mode): the motor would count ticks the other way "
+            "round and every recorded pose would be mirrored (the rig geometry assumes normal "
+            "mode); allowed: 0, 4, 8, 12")
     temp = cfg.value("Temperature Limit")
     if temp < MIN_TEMPERATURE_LIMIT_C:
         raise motor.error(

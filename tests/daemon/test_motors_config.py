@@ -137,6 +137,7 @@ def test_hardware_status_decodes_every_bit_including_overload() -> None:
          r"move\.timeout_s.*2 s is shorter than the yaw motor's longest move \(10\.5 s"),
         ("profile_velocity = 25\n\n[motors.pitch]", "profile_velocity = 1\n\n[motors.pitch]",
          r"move\.timeout_s.*yaw motor's longest move \(261\.9 s"),
+        ("drive_mode = 0", "drive_mode = 1", r"motors\.yaw\.settings\.drive_mode.*reverse mode"),
         ("shutdown = 52", "shutdown = 52\ntemperature_limit = 30",
          r"motors\.yaw\.settings\.temperature_limit.*30 is below 60"),
         ("shutdown = 52", "shutdown = 52\nmax_voltage_limit = 95",
