@@ -90,10 +90,12 @@ class FeaturePolicyChooser:
         normals = np.concatenate([obj.features.normals[a] for a in state.taken])
         if normals.shape[0] != state.cloud.shape[0]:
             raise DataError(f"{obj.name}: the episode's cloud is not its views' concatenation")
+        cams = np.concatenate([np.broadcast_to(obj.camera_dirs[a], obj.features.normals[a].shape)
+                               for a in state.taken])
         b = state.betti()
         cf = cloud_features(state.cloud, b.beta0, b.beta1)
         obs = StateObservation(state.taken[-1], cf,
-                               directional_features(state.cloud, normals, self.dirs))
+                               directional_features(state.cloud, normals, self.dirs, cams))
         return self.policy.score_observations([obs])[0]
 
 

@@ -99,12 +99,12 @@ def view_features(views: Mapping[int, NDArray[np.float32]],
         normals[a] = n
         b = table.observation_betti(a)
         cloud[a] = cloud_features(pts, [int(v) for v in b[:, 0]], [int(v) for v in b[:, 1]])
-        directional[a] = directional_features(pts, n, dirs)
+        directional[a] = directional_features(pts, n, dirs, camera_dirs[a])
     return ObjectViewFeatures(normals, cloud, directional)
 
 
 #: Part of the feature cache's key: bump when :mod:`trainer.benchmark.features` changes.
-FEATURES_VERSION = 1
+FEATURES_VERSION = 2
 
 
 def _features_key(content_key: str, table: ObjectTable, grid: ActionGrid) -> str:

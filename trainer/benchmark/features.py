@@ -12,8 +12,19 @@ viewing direction ``d`` (unit, object centre -> camera), how much of what is alr
 the candidate would see again and how: the shares of points facing it, at a grazing
 angle and frontally, the share on its side of the centre, the area the cloud (and its
 part facing the candidate) covers projected along ``d``, and the cloud's depth spread
-along ``d`` and extents across it. On the validation folds the projected areas and
-extents lifted the policy most (see the benchmark report for the figures).
+along ``d`` and extents across it.
+
+Then the known surface's *area* as each candidate would see it. A depth camera samples
+a surface with one point per pixel, so a point seen at incidence cosine ``c`` (its normal
+against the direction to the camera that saw it) stands for an area ~ ``1 / c`` pixels.
+Summed with these weights, ``max(0, n . d)`` is the known area projected onto the
+candidate's image (what it would see again) and ``max(0, -n . d)`` the area of the known
+surface seen from the opposite side, ``-d``. An object's silhouette from ``d`` is the
+same as from ``-d``, and under a central-symmetry prior the surface the candidate sees
+but nobody has seen yet mirrors what faces ``-d``: so the second sum estimates the new
+surface the candidate would bring, from the state alone. These estimates raised the
+pooled validation score of the policy more than any other change (the report's
+candidate table has the figures).
 """
 
 from __future__ import annotations
@@ -110,9 +121,16 @@ def cloud_features(cloud: NDArray[np.floating], beta0: Sequence[int], beta1: Seq
     return CloudFeatures(n, (ext[0], ext[1], ext[2]), vol, tuple(beta0), tuple(beta1))
 
 
-DIRECTIONAL_NAMES = ("facing_share", "facing_mean", "side_share", "projected_cm2",
-                     "facing_projected_cm2", "grazing_share", "frontal_share", "depth_std_mm",
-                     "width_mm", "height_mm", "coarse_projected_cm2")
+GEOMETRY_NAMES = ("facing_share", "facing_mean", "side_share", "projected_cm2",
+                  "facing_projected_cm2", "grazing_share", "frontal_share", "depth_std_mm",
+                  "width_mm", "height_mm", "coarse_projected_cm2")
+AREA_NAMES = ("log_seen_area", "log_opposite_area", "opposite_area_share", "seen_area_share",
+              "log_opposite_grazing_area", "log_seen_grazing_area", "log_silhouette_area")
+DIRECTIONAL_NAMES = (*GEOMETRY_NAMES, *AREA_NAMES)
+#: Incidence cosines below this count as this one in the area weights (a grazing point's
+#: 1 / cos would otherwise dominate a sum on a noisy normal).
+INCIDENCE_FLOOR = 0.35
+GRAZING_COS = 0.3
 PROJECTION_CELL_M = 0.004
 COARSE_CELL_M = 0.008
 
@@ -139,14 +157,42 @@ def projected_area_m2(points: NDArray[np.float64], direction: NDArray[np.float64
     return float(np.unique(keys).size) * cell_m * cell_m
 
 
+def area_features(normals: NDArray[np.floating], camera_dirs: NDArray[np.floating],
+                  directions: NDArray[np.float64]) -> NDArray[np.float64]:
+    """(A, len(AREA_NAMES)) per candidate direction ``d``: the known surface's area as
+    ``d`` would see it, from the points' ``normals`` and the directions towards the
+    cameras that saw them (``camera_dirs``: (N, 3), or (3,) for one view); see the
+    module. Columns: log of the area seen again, log of the area facing ``-d`` (the
+    estimate of new surface), their shares of the known area, the logs of both
+    restricted to grazing incidence (cos < ``GRAZING_COS``: sparse, fragmenting
+    samples), and the log of their sum (the silhouette's estimate). Areas in pixel units
+    of the cameras that saw them."""
+    n = np.asarray(normals, dtype=np.float64)
+    if n.shape[0] == 0:
+        return np.zeros((directions.shape[0], len(AREA_NAMES)))
+    cams = np.broadcast_to(np.asarray(camera_dirs, dtype=np.float64), n.shape)
+    w = 1.0 / np.clip(np.einsum("ij,ij->i", n, cams), INCIDENCE_FLOOR, None)
+    nd = n @ directions.T  # (N, A)
+    seen = w @ np.clip(nd, 0.0, None)
+    opposite = w @ np.clip(-nd, 0.0, None)
+    seen_grazing = w @ ((nd > 0.0) & (nd < GRAZING_COS))
+    opposite_grazing = w @ ((nd < 0.0) & (nd > -GRAZING_COS))
+    total = float(w.sum())
+    return np.stack([np.log1p(seen), np.log1p(opposite), opposite / total, seen / total,
+                     np.log1p(opposite_grazing), np.log1p(seen_grazing),
+                     np.log1p(seen + opposite)], axis=1)
+
+
 def directional_features(cloud: NDArray[np.floating], normals: NDArray[np.floating],
-                         directions: NDArray[np.float64]) -> NDArray[np.float64]:
+                         directions: NDArray[np.float64],
+                         camera_dirs: NDArray[np.floating]) -> NDArray[np.float64]:
     """(A, F) per candidate direction (:data:`DIRECTIONAL_NAMES`): share of points facing
     it, mean facing cosine, share of points on its side of the centre, the projected area
     of the cloud seen along it and of its points facing it (cm^2; what of the known
     surface it would see again), the shares seen at a grazing angle and frontally, the
     cloud's depth spread along it and its extents across it (mm), and the projected area
-    on a coarser grid."""
+    on a coarser grid; then :func:`area_features` (``camera_dirs``: towards the camera
+    that saw each point, (N, 3), or (3,) for one view)."""
     if len(cloud) == 0:
         return np.zeros((directions.shape[0], len(DIRECTIONAL_NAMES)))
     pts = np.asarray(cloud, dtype=np.float64)
@@ -165,4 +211,5 @@ def directional_features(cloud: NDArray[np.floating], normals: NDArray[np.floati
     return np.stack([facing.mean(axis=0), np.clip(nd, 0.0, None).mean(axis=0),
                      (pd > 0.0).mean(axis=0), area, facing_area,
                      ((nd > 0.0) & (nd < FACING_COS)).mean(axis=0), (nd > 0.8).mean(axis=0),
-                     1000.0 * pd.std(axis=0), ext[:, 0], ext[:, 1], coarse], axis=1)
+                     1000.0 * pd.std(axis=0), ext[:, 0], ext[:, 1], coarse,
+                     *area_features(normals, camera_dirs, directions).T], axis=1)
