@@ -20,6 +20,7 @@ and camera faults, live with the daemon.)
     .venv/bin/python bench/fault_matrix.py            # >= 50 cases per class
     .venv/bin/python bench/fault_matrix.py --quick    # a few per class (the test driver)
     .venv/bin/python bench/fault_matrix.py --json     # the table as JSON
+    .venv/bin/python bench/fault_matrix.py --exhaustive  # + every preamble/framing byte
 
 Exit status 0 when no case is a traceback, hung or lost/dup/wrong, else 1.
 """
@@ -291,8 +292,23 @@ def chunk_flips(ref: Reference, work: Path, n: int, rng: np.random.Generator) ->
 def metadata_flips(ref: Reference, work: Path, n: int, rng: np.random.Generator) -> ClassResult:
     first_chunk = ref.chunks[0][0]
     offsets = sorted(int(o) for o in rng.choice(np.arange(0, first_chunk), n, replace=False))
-    return _flips(ref, work, offsets, "byte flips in metadata/header/attachments",
-                  in_session=True)
+    return _flips(ref, work, offsets, "byte flips in metadata/header/attachments (every "
+                  "other file without footer)", in_session=True, footerless_every=2)
+
+
+def exhaustive_flips(ref: Reference, work: Path) -> list[ClassResult]:
+    """Every byte of the preamble, and the first 64 and last 40 bytes of every chunk
+    plus the 60 after it (its message indexes), each flipped once."""
+    (work / "preamble").mkdir(parents=True, exist_ok=True)
+    (work / "frames").mkdir(parents=True, exist_ok=True)
+    frames = [s + i for s, n in ref.chunks for i in (*range(64), *range(n - 40, n + 60))]
+    return [
+        _flips(ref, work / "preamble", list(range(ref.chunks[0][0])),
+               "every preamble byte flipped (exhaustive)", in_session=True,
+               footerless_every=2),
+        _flips(ref, work / "frames", frames, "chunk framing and message indexes flipped "
+               "(exhaustive)", in_session=False, footerless_every=2),
+    ]
 
 
 def malformed_clouds(work: Path, n: int, rng: np.random.Generator) -> ClassResult:
@@ -495,7 +511,7 @@ def bad_arguments(ref: Reference, work: Path, n: int) -> ClassResult:
 
 # --------------------------------------------------------------------------- driver
 def run_matrix(quick: bool = False, seed: int = 19, work: Path | None = None,
-               cases: int | None = None) -> list[ClassResult]:
+               cases: int | None = None, exhaustive: bool = False) -> list[ClassResult]:
     """Every fault class; ``quick``: a handful of cases per class; ``cases``: this many
     per class (truncations and flips)."""
     n = cases if cases is not None else (6 if quick else 60)
@@ -511,6 +527,8 @@ def run_matrix(quick: bool = False, seed: int = 19, work: Path | None = None,
             malformed_clouds(root, n, rng),
             bad_arguments(ref, root, 12 if quick else 10**6),
         ]
+        if exhaustive:
+            out += exhaustive_flips(ref, root / "exhaustive")
     finally:
         if own:
             shutil.rmtree(root, ignore_errors=True)
@@ -537,12 +555,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--cases", type=int, default=None,
                     help="Truncations/flips/clouds per class [60; --quick: 6].")
     ap.add_argument("--json", action="store_true", help="Print the table as JSON.")
+    ap.add_argument("--exhaustive", action="store_true",
+                    help="Also flip every preamble byte and every chunk's framing bytes.")
     a = ap.parse_args(argv)
     import logging
 
     logging.disable(logging.WARNING)  # the damage is reported per case below
     t0 = time.perf_counter()
-    results = run_matrix(quick=a.quick, seed=a.seed, cases=a.cases)
+    results = run_matrix(quick=a.quick, seed=a.seed, cases=a.cases, exhaustive=a.exhaustive)
     dt = time.perf_counter() - t0
     if a.json:
         print(json.dumps({"seconds": dt, "classes": [

@@ -466,7 +466,8 @@ class SegmentScan:
         lies before ``off``. Never a chunk at or before an earlier resume point."""
         starts = self._summary_chunk_starts
         if not self._summary_loaded:
-            found = self._scan_for_chunk(max(off + 1, self._last_resync + 1))
+            begin = off + 1 if prev is None else prev + 1
+            found = self._scan_for_chunk(max(begin, self._last_resync + 1), exclude=off)
             if found is not None:
                 self._last_resync = found
             return found
@@ -477,7 +478,7 @@ class SegmentScan:
                 return start
         return None
 
-    def _scan_for_chunk(self, start: int) -> int | None:
+    def _scan_for_chunk(self, start: int, *, exclude: int = -1) -> int | None:
         """Without a summary: the offset of the next record from ``start`` on that is
         framed exactly like a chunk (opcode, a length within the file, a known
         compression and a records length that adds up). Random bytes match that with a
@@ -500,7 +501,7 @@ class SegmentScan:
                     if len(cand) < head:
                         f.seek(at)
                         cand = f.read(head)
-                    if _looks_like_chunk(cand, at, self.size_bytes):
+                    if at != exclude and _looks_like_chunk(cand, at, self.size_bytes):
                         return at
                     i = data.find(b"\x06", i + 1)
                 pos += block
@@ -539,7 +540,7 @@ class SegmentScan:
                 if nxt is not None and nxt != off:
                     self._resynced = True
                     off = nxt
-                    f.seek(off)
+                f.seek(off)  # a scan for the next chunk moved the file position
             head = f.read(RECORD_HEAD)
             if not head:
                 self._add_damage(off, DamageKind.NO_FOOTER,
