@@ -478,6 +478,17 @@ class SegmentScan:
                 return start
         return None
 
+    def _zeros_to_end(self, off: int) -> bool:
+        """Whether every byte from ``off`` to the end of the file is zero."""
+        f = self._f
+        assert f is not None
+        f.seek(off)
+        while block := f.read(1 << 20):
+            if block.count(0) != len(block):
+                f.seek(off + RECORD_HEAD)
+                return False
+        return True
+
     def _scan_for_chunk(self, start: int, *, exclude: int = -1) -> int | None:
         """Without a summary: the offset of the next record from ``start`` on that is
         framed exactly like a chunk (opcode, a length within the file, a known
@@ -553,6 +564,11 @@ class SegmentScan:
             opcode, length = struct.unpack("<BQ", head)
             problem: tuple[DamageKind, str] | None = None
             end = off + RECORD_HEAD + length
+            if head == bytes(RECORD_HEAD) and self._zeros_to_end(off):
+                # a power cut after the file grew but before the data reached the disk
+                self._add_damage(off, DamageKind.TRUNCATED, f"file ends in "
+                                 f"{self.size_bytes - off} zero bytes (a write cut short)")
+                return
             if opcode not in _KNOWN_OPCODES:
                 problem = (DamageKind.CORRUPT, f"unknown record {_opname(opcode)} "
                            f"({length} bytes): the framing is damaged")

@@ -213,3 +213,19 @@ def test_damaged_magic_and_lost_session_record_name(tmp_path: Path) -> None:
     reader = open_session(d)
     assert [c.index for c in reader.captures()] == list(range(N))
     assert any("no 'topo_nbv.session'" in x.detail for x in reader.report.damage)
+
+
+def test_a_zero_filled_tail_is_a_torn_end(ref: tuple[Path, list[Capture]],
+                                          tmp_path: Path) -> None:
+    """A power cut can leave the file's last blocks as zeros: still a torn end (the
+    daemon's resume repairs those), not corruption."""
+    seg, caps = ref
+    chunks = _chunks(seg)
+    raw = seg.read_bytes()[: chunks[3][0]] + bytes(5000)
+    path = tmp_path / "zeros.mcap"
+    path.write_bytes(raw)
+    got = list(read_file(path))
+    assert [c.index for c in got] == [0, 1, 2]
+    with SegmentScan(path) as scan:
+        list(scan.groups())
+    assert [d.kind for d in scan.damage] == [DamageKind.TRUNCATED]
