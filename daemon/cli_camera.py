@@ -16,6 +16,7 @@ from daemon.cli_object import (
     resolve_seed,
 )
 from daemon.errors import DaemonError
+from daemon.seeds import SEED_LIMIT
 
 
 def register(group: click.Group) -> None:
@@ -76,7 +77,7 @@ def _pose_ticks(value: int | None, lo: int, hi: int, option: str) -> int:
               default=None, envvar="NBV_CAPTURE_MOTOR_CONFIG", show_envvar=True,
               help="Motor rig TOML: motor IDs and position limits of the geometry "
                    "(default: the shipped firmware_config/motors/rig.toml).")
-@click.option("--seed", type=click.IntRange(min=0), default=None,
+@click.option("--seed", type=click.IntRange(min=0, max=SEED_LIMIT - 1), default=None,
               help=f"Seed of the simulated noise and pose error. {SEED_HELP}")
 @click.option("--serial", default=None, help="Real camera serial number (default: first).")
 @click.option("--playback", type=click.Path(exists=True, dir_okay=False, path_type=Path),
