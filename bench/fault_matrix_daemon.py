@@ -883,6 +883,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=19, help="random moments (default 19)")
     ap.add_argument("--json", action="store_true", help="print the cases as JSON")
     ap.add_argument("--work", type=Path, default=None, help="work directory (default: tmp)")
+    ap.add_argument("--only", default="", metavar="CLASSES",
+                    help="comma-separated subset: configs, sigkill, sigterm, serial, camera, "
+                         "disk, readonly")
     ap.add_argument("--inproc", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--n", type=int, default=0, help=argparse.SUPPRESS)
     ap.add_argument("--disk-full-child", nargs=3, default=None, help=argparse.SUPPRESS)
@@ -905,15 +908,21 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.monotonic()
     try:
         steps: list[tuple[str, Callable[[], list[Case]]]] = [
-            ("bad configs", lambda: list(config_cases(work))),
-            ("SIGKILL", lambda: list(sigkill_cases(work, 2 if quick else 24, rng))),
-            ("SIGTERM", lambda: run_group("sigterm", work, 2 if quick else 8, args.seed, 600)),
+            ("configs", lambda: list(config_cases(work))),
+            ("sigkill", lambda: list(sigkill_cases(work, 2 if quick else 24, rng))),
+            ("sigterm", lambda: run_group("sigterm", work, 2 if quick else 8, args.seed, 600)),
             ("serial", lambda: run_group("serial", work, 1 if quick else 0, args.seed, 900)),
             ("camera", lambda: run_group("camera", work, 0, args.seed, 600)),
-            ("disk full", lambda: list(disk_full_cases(work, 1 if quick else 3))),
-            ("read-only", lambda: list(readonly_cases(work, 2 if quick else 4))),
+            ("disk", lambda: list(disk_full_cases(work, 1 if quick else 3))),
+            ("readonly", lambda: list(readonly_cases(work, 2 if quick else 4))),
         ]
+        only = {w.strip() for w in args.only.split(",") if w.strip()}
+        unknown = only - {label for label, _ in steps}
+        if unknown:
+            ap.error(f"--only: unknown class(es) {', '.join(sorted(unknown))}")
         for label, step in steps:
+            if only and label not in only:
+                continue
             s0 = time.monotonic()
             try:
                 got = step()
