@@ -34,6 +34,16 @@ Z16_MAX = 65535  # the deepest z16 value
 SQRT3 = math.sqrt(3.0)
 
 
+class ConfigValueError(ConfigError):
+    """A camera config value outside its allowed values (a :class:`ConfigError`)."""
+
+    def __init__(self, message: str, *, key: str, value: Any, allowed: str) -> None:
+        super().__init__(message)
+        self.key = key  # "[table] key" as in the file
+        self.value = value
+        self.allowed = allowed  # "lo..hi", "one of ...", "finite"
+
+
 @dataclass(frozen=True)
 class Limit:
     """The allowed values of one config key (from limits.toml)."""
@@ -69,7 +79,8 @@ class Limit:
               and not self.low <= value <= self.high):
             bad = f"is out of range {self.describe()}"
         if bad:
-            raise ConfigError(f"{self.key} = {value!r} {bad} ({self.why})")
+            raise ConfigValueError(f"{self.key} = {value!r} {bad} ({self.why})", key=self.key,
+                                   value=value, allowed=self.describe())
 
 
 @functools.cache
@@ -430,7 +441,10 @@ def _build(cls: type[_T], data: Any, path: Path, table: str) -> _T:
         kwargs[name] = _convert(hints[name], value, path, table, name)
     try:
         return cls(**kwargs)
-    except ConfigError as exc:  # the message names the table and key
+    except ConfigValueError as exc:  # the message names the table and key
+        raise ConfigValueError(f"{path}: {exc}", key=exc.key, value=exc.value,
+                               allowed=exc.allowed) from exc
+    except ConfigError as exc:
         raise ConfigError(f"{path}: {exc}") from exc
 
 

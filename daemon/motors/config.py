@@ -143,6 +143,15 @@ class MotorRigConfig:
         return new
 
 
+class ConfigKeyError(ConfigError):
+    """A motor config key with a wrong, missing or out-of-range value (a ConfigError)."""
+
+    def __init__(self, message: str, *, path: Path, key: str) -> None:
+        super().__init__(message)
+        self.path = path
+        self.key = key  # dotted, e.g. "motors.yaw.settings.profile_velocity"
+
+
 class _Reader:
     """Typed access to a TOML table with errors naming file and dotted key."""
 
@@ -155,8 +164,9 @@ class _Reader:
     def key(self, name: str) -> str:
         return f"{self.prefix}.{name}" if self.prefix else name
 
-    def error(self, name: str, message: str) -> ConfigError:
-        return ConfigError(f"{self.path}: key {self.key(name)!r}: {message}")
+    def error(self, name: str, message: str) -> ConfigKeyError:
+        return ConfigKeyError(f"{self.path}: key {self.key(name)!r}: {message}", path=self.path,
+                              key=self.key(name))
 
     def _get(self, name: str, default: Any) -> Any:
         self.used.add(name)

@@ -218,3 +218,15 @@ def test_preset_options_are_checked_when_the_config_is_loaded(
     with pytest.raises(ConfigError, match=match) as info:
         load_camera_config(cam)  # at load, not at the first connect of the real camera
     assert str(cam) in str(info.value) and str(preset) in str(info.value)
+
+
+def test_range_errors_carry_the_key_value_and_range(tmp_path: Path) -> None:
+    from daemon.camera.config import ConfigValueError
+
+    with pytest.raises(ConfigValueError) as info:
+        load_camera_config(_write(tmp_path, "[sim]\nppx = 1e9\n"))
+    assert (info.value.key, info.value.value, info.value.allowed) == ("[sim] ppx", 1e9,
+                                                                      "0..1919")
+    with pytest.raises(ConfigValueError) as info:
+        SpatialConfig(magnitude=9)
+    assert info.value.key == "[filters.spatial] magnitude" and info.value.allowed == "1..5"

@@ -195,3 +195,12 @@ def test_udev_rule_sets_ftdi_latency_timer_to_1_ms() -> None:
     text = rules[0].read_text(encoding="utf-8")
     assert re.search(r'ATTR\{latency_timer\}="1"', text)
     assert 'DRIVERS=="ftdi_sio"' in text
+
+
+def test_key_errors_carry_the_file_and_dotted_key(tmp_path: Path) -> None:
+    from daemon.motors.config import ConfigKeyError
+
+    path = write_rig(tmp_path, edited("timeout_s = 12.0", "timeout_s = nan"))
+    with pytest.raises(ConfigKeyError) as info:
+        load_rig_config(path)
+    assert (info.value.path, info.value.key) == (path, "move.timeout_s")
