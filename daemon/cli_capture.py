@@ -14,13 +14,15 @@ session or the rig; 130 aborted by a repeated signal (the files are still readab
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import math
 import os
 import sys
+from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import click
 
@@ -35,8 +37,10 @@ from daemon.running import DEFAULT_SIM_SPEED, session_geometry
 from recordings.errors import RecordingError
 
 if TYPE_CHECKING:
+    from daemon.live import LiveAddress, LivePublisher
     from daemon.schedule import ScheduleKind
     from daemon.status import StatusSnapshot
+    from recordings.types import SessionMeta
 
 __all__ = ["DEFAULT_SIM_SPEED", "register", "session_geometry"]
 
@@ -99,6 +103,47 @@ def _default_out() -> Path:
     return Path("captures")
 
 
+def parse_foxglove(ctx: click.Context, param: click.Parameter, value: str | None
+                   ) -> LiveAddress | None:
+    """Click callback of ``--foxglove [HOST:]PORT`` (a bad address: exit 2, named)."""
+    if value is None or value == "":
+        return None
+    from daemon.live import parse_address
+
+    try:
+        return parse_address(value)
+    except ValueError as exc:
+        raise click.BadParameter(str(exc), ctx=ctx, param=param) from exc
+
+
+FOXGLOVE_HELP = ("Publish the captures live to Foxglove (clouds, joint states, TF, status; "
+                 "the recording's topics and ROS 2 schemas) on a WebSocket server at "
+                 "[HOST:]PORT, e.g. 8765 (localhost only) or 0.0.0.0:8765 (every interface: "
+                 "anyone who can reach the port sees the data, unencrypted). Off by default; "
+                 "a slow or failing viewer never slows or stops the capture. "
+                 "See docs/live-view.md.")
+
+
+def foxglove_option(envvar: str) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
+    """The ``--foxglove`` option of ``run`` and ``serve``."""
+    return click.option("--foxglove", "foxglove", default=None, metavar="[HOST:]PORT",
+                        callback=parse_foxglove, envvar=envvar, show_envvar=True,
+                        help=FOXGLOVE_HELP)
+
+
+def start_live_view(address: LiveAddress | None, name: str) -> LivePublisher | None:
+    """The started live view server of ``--foxglove`` (None without the option); raises
+    :class:`~daemon.live.LiveViewError` (exit 2) when it cannot listen."""
+    if address is None:
+        return None
+    from daemon.live import LivePublisher
+
+    live = LivePublisher(address, name=name).start()
+    click.echo(f"live view: {live.url} (Foxglove: Open connection > Foxglove WebSocket)",
+               err=True)
+    return live
+
+
 def check_finite(value: float | None, option: str) -> None:
     """Refuse NaN and infinity (click's FloatRange lets NaN through): exit 2."""
     if value is not None and not math.isfinite(value):
@@ -156,13 +201,14 @@ def check_finite(value: float | None, option: str) -> None:
 @click.option("--fsync/--no-fsync", default=True, show_default=True,
               help="fsync every capture (a power cut loses only the captures in flight, which a "
                    "resumed run takes again).")
+@foxglove_option("NBV_CAPTURE_FOXGLOVE")
 def run_cmd(  # noqa: PLR0917 - one parameter per click option
     object_name: str | None, mesh_path: Path | None, mesh_units: str | None, fit: bool,
     mounting: str | None, poses: int, seed: int | None, out_dir: Path | None,
     motor_config: Path | None, camera_config: Path | None, sim: bool, sim_speed: float | None,
     stratified: bool, captures_per_segment: int, max_consecutive_failures: int,
     settle_s: float, port: str | None, camera_serial: str | None, runtime_dir: Path | None,
-    lock_dir: Path | None, progress: bool | None, fsync: bool,
+    lock_dir: Path | None, progress: bool | None, fsync: bool, foxglove: LiveAddress | None,
 ) -> None:
     """Capture one object: connect, apply and verify the firmware settings, then for each
     pose of the schedule move, settle, grab, build the cloud and record it, until the
@@ -180,6 +226,7 @@ def run_cmd(  # noqa: PLR0917 - one parameter per click option
     Simulated:  nbv-capture run --sim --object bunny --poses 300
     Own mesh:   nbv-capture run --sim --mesh part.stl --mesh-units mm --poses 300
     Real rig:   nbv-capture -v run --object mug --poses 5000
+    Live view:  nbv-capture run --sim --object bunny --poses 300 --foxglove 8765
     """
     from daemon.schedule import ScheduleKind
 
@@ -201,7 +248,8 @@ def run_cmd(  # noqa: PLR0917 - one parameter per click option
             captures_per_segment=captures_per_segment,
             max_consecutive_failures=max_consecutive_failures, settle_s=settle_s, port=port,
             camera_serial=camera_serial, runtime_dir=runtime_dir, lock_dir=lock_dir,
-            progress=sys.stderr.isatty() if progress is None else progress, fsync=fsync)
+            progress=sys.stderr.isatty() if progress is None else progress, fsync=fsync,
+            foxglove=foxglove)
     except click.ClickException:
         raise
     except ConfigError as exc:
@@ -239,10 +287,18 @@ def _run(*, choice: ObjectChoice, poses: int, seed: int | None, out: Path,
          camera_config: Path | None, sim: bool, sim_speed: float, schedule: ScheduleKind,
          captures_per_segment: int, max_consecutive_failures: int, settle_s: float,
          port: str | None, camera_serial: str | None, runtime_dir: Path | None,
-         lock_dir: Path | None, progress: bool, fsync: bool) -> int:
+         lock_dir: Path | None, progress: bool, fsync: bool,
+         foxglove: LiveAddress | None = None) -> int:
     from daemon.lock import LockHeldError
     from daemon.running import RigOptions, prepare_rig, running_rig
-    from daemon.session import CaptureSession, SessionConfig, SessionMismatchError
+    from daemon.session import (
+        CaptureSession,
+        CaptureWriter,
+        SessionConfig,
+        SessionMismatchError,
+        WriterFactory,
+        default_writer_factory,
+    )
     from daemon.status import runtime_dir as default_runtime_dir
 
     prepared = prepare_rig(
@@ -262,11 +318,25 @@ def _run(*, choice: ObjectChoice, poses: int, seed: int | None, out: Path,
         raise click.UsageError(str(exc)) from exc
     try:
         with running_rig(prepared, lock_dir=lock_dir if lock_dir is not None else out / ".locks",
-                         session_dirs=[cfg.session_dir]) as running:
+                         session_dirs=[cfg.session_dir]) as running, \
+                contextlib.ExitStack() as stack:
             run_dir = runtime_dir if runtime_dir is not None else default_runtime_dir()
+            writer_factory: WriterFactory = default_writer_factory
+            live = start_live_view(foxglove, f"nbv-capture {object_name}")
+            if live is not None:
+                stack.callback(live.close)
+                publisher = live
+
+                def writer_factory(session_dir: Path, meta: SessionMeta,
+                                   scfg: SessionConfig) -> CaptureWriter:
+                    inner = default_writer_factory(session_dir, meta, scfg)
+                    return publisher.wrap_writer(inner, meta)
+
             session = CaptureSession(cfg, running.rig, prepared.geometry,
                                      notifier=running.notifier, stop=running.stop,
-                                     run_dir=run_dir)
+                                     run_dir=run_dir, writer_factory=writer_factory)
+            if live is not None:
+                live.set_status_source(lambda: json.loads(session.snapshot.to_json()))
             log.info("event=start object=%s session=%s poses=%d seed=%d seed_source=%s "
                      "schedule=%s rig=%s mounting=%s pid=%d", object_name, cfg.session_dir,
                      poses, prepared.seed, prepared.seed_source, schedule.value,

@@ -7,18 +7,24 @@ socket, 130 aborted by a repeated signal.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import re
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
 
+from daemon.cli_capture import foxglove_option
 from daemon.cli_object import SEED_HELP, choose_object, object_source_options
 from daemon.errors import ConfigError, DaemonError
 from daemon.running import DEFAULT_SIM_SPEED
 from recordings.errors import RecordingError
+
+if TYPE_CHECKING:
+    from daemon.live import LiveAddress
 
 log = logging.getLogger("daemon.serve")
 
@@ -114,6 +120,7 @@ class _ConfigClickError(click.ClickException):
               help="Rig lock files (default: OUT/.locks); episode locks live next to them.")
 @click.option("--fsync/--no-fsync", default=True, show_default=True,
               help="fsync every capture before it is acknowledged.")
+@foxglove_option("NBV_SERVE_FOXGLOVE")
 def serve_cmd(  # noqa: PLR0917 - one parameter per click option
     object_name: str | None, mesh_path: Path | None, mesh_units: str | None, fit: bool,
     mounting: str | None, seed: int | None, out_dir: Path | None, socket_path: Path | None,
@@ -121,6 +128,7 @@ def serve_cmd(  # noqa: PLR0917 - one parameter per click option
     motor_config: Path | None, camera_config: Path | None, sim: bool, sim_speed: float | None,
     settle_s: float, max_captures: int, captures_per_segment: int, idle_timeout_s: float,
     port: str | None, camera_serial: str | None, lock_dir: Path | None, fsync: bool,
+    foxglove: LiveAddress | None,
 ) -> None:
     """Serve the rig to one client at a time: connect it as `run` does (firmware
     verified, sd_notify READY, watchdog), then answer JSON-lines requests (hello, status,
@@ -131,6 +139,7 @@ def serve_cmd(  # noqa: PLR0917 - one parameter per click option
     \b
     Simulated:  nbv-capture serve --sim --object bunny --socket /tmp/rig.sock
     Real rig:   nbv-capture -v serve --object mug --socket-group nbv
+    Live view:  nbv-capture serve --sim --object bunny --foxglove 8765
     """
     from daemon.cli_capture import _configure_journal_logging, _default_out, check_finite
     from daemon.cli_object import check_sim_only
@@ -168,7 +177,7 @@ def serve_cmd(  # noqa: PLR0917 - one parameter per click option
                       settle_s=settle_s, max_captures=max_captures,
                       captures_per_segment=captures_per_segment,
                       idle_timeout_s=idle_timeout_s, port=port, camera_serial=camera_serial,
-                      lock_dir=lock_dir, fsync=fsync)
+                      lock_dir=lock_dir, fsync=fsync, foxglove=foxglove)
     except click.ClickException:
         raise
     except ConfigError as exc:
@@ -189,7 +198,8 @@ def _serve(*, choice: object, seed: int | None, out: Path, socket_path: Path | N
            motor_config: Path | None, camera_config: Path | None, sim: bool,
            sim_speed: float, settle_s: float, max_captures: int, captures_per_segment: int,
            idle_timeout_s: float, port: str | None, camera_serial: str | None,
-           lock_dir: Path | None, fsync: bool) -> int:
+           lock_dir: Path | None, fsync: bool, foxglove: LiveAddress | None = None) -> int:
+    from daemon.cli_capture import start_live_view
     from daemon.cli_object import ObjectChoice
     from daemon.lock import LockHeldError
     from daemon.running import RigOptions, prepare_rig, running_rig
@@ -213,8 +223,12 @@ def _serve(*, choice: object, seed: int | None, out: Path, socket_path: Path | N
         note=lambda text: click.echo(f"note: {text}", err=True))
     try:
         with running_rig(prepared, lock_dir=lock_dir if lock_dir is not None
-                         else out / ".locks") as running:
-            server = RigServer(cfg, running)
+                         else out / ".locks") as running, \
+                contextlib.ExitStack() as stack:
+            live = start_live_view(foxglove, f"nbv-capture serve {prepared.object_name}")
+            if live is not None:
+                stack.callback(live.close)
+            server = RigServer(cfg, running, live=live)
             try:
                 address = server.listen()
             except ServeError as exc:

@@ -25,7 +25,7 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from daemon import __version__
 from daemon.errors import DaemonError, MotorError
@@ -50,6 +50,9 @@ from daemon.serve.protocol import (
 from daemon.session import EpisodeError, LiveSession, LiveSessionConfig, SessionMismatchError
 from recordings.errors import RecordingError
 from recordings.types import CameraIntrinsics, Capture
+
+if TYPE_CHECKING:
+    from daemon.live import LivePublisher
 
 log = logging.getLogger("daemon.serve")
 
@@ -100,9 +103,11 @@ class _ClientGoneError(Exception):
 class RigServer:
     """Serves one :class:`RunningRig` (see module doc). Use :meth:`run` once."""
 
-    def __init__(self, cfg: ServeConfig, running: RunningRig) -> None:
+    def __init__(self, cfg: ServeConfig, running: RunningRig, *,
+                 live: LivePublisher | None = None) -> None:
         self.cfg = cfg
         self.running = running
+        self.live = live  # --foxglove: every recorded capture is also published live
         self.rig = running.rig
         self.stop = running.stop
         self.prepared = running.prepared
@@ -120,6 +125,8 @@ class RigServer:
         self.intrinsics: CameraIntrinsics | None = None
         self.clients_served = 0
         self.requests_served = 0
+        if live is not None:
+            live.set_status_source(self.status_fields)
 
     # ------------------------------------------------------------ listening
     def listen(self) -> str:
@@ -391,15 +398,19 @@ class RigServer:
 
     def _cmd_status(self, req: Request) -> dict[str, Any]:
         check_known(req.args, (), "status")
+        return reply_ok(req.id, **self.status_fields())
+
+    def status_fields(self) -> dict[str, Any]:
+        """The server's state (the ``status`` reply; also the live view's status)."""
         ep = self._episode
-        return reply_ok(
-            req.id, state="episode" if ep else "idle",
-            pose=list(self._pose) if self._pose else None,
-            episode=ep.session.cfg.episode_id if ep else None,
-            captures=len(ep.session.captures) if ep else 0,
-            next_index=ep.session.next_index if ep else None,
-            uptime_s=round(time.monotonic() - self._started, 3),
-            clients=self.clients_served, pid=os.getpid())
+        return {
+            "state": "episode" if ep else "idle",
+            "pose": list(self._pose) if self._pose else None,
+            "episode": ep.session.cfg.episode_id if ep else None,
+            "captures": len(ep.session.captures) if ep else 0,
+            "next_index": ep.session.next_index if ep else None,
+            "uptime_s": round(time.monotonic() - self._started, 3),
+            "clients": self.clients_served, "pid": os.getpid()}
 
     def _cmd_open(self, req: Request) -> dict[str, Any]:
         from daemon.lock import LockHeldError
@@ -497,6 +508,8 @@ class RigServer:
         with self.stop.critical():
             segment = ep.session.write(capture)
         write_s = time.perf_counter() - t0
+        if self.live is not None:  # non-blocking; never raises
+            self.live.publish(capture, ep.session.build_meta())
         self.running.notifier.watchdog()
         self.running.notifier.status(f"episode {ep.session.cfg.episode_id}: "
                                      f"{len(ep.session.captures)} capture(s)")
