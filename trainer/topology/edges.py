@@ -17,7 +17,6 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.spatial import cKDTree
 
 from trainer.errors import ConfigError, DataError
 from trainer.topology.grid import (
@@ -97,6 +96,8 @@ def candidate_pairs(points: NDArray[np.float64], r_max: float) -> NDArray[np.int
     """(E, 2) index pairs i < j that may lie within ``r_max`` (a superset, cut later)."""
     if points.shape[0] < 2:
         return np.empty((0, 2), dtype=np.intp)
+    from scipy.spatial import cKDTree  # the fallback only: scipy.spatial costs ~0.2 s to import
+
     tree = cKDTree(points)
     pairs = tree.query_pairs(r_max * (1.0 + _CANDIDATE_SLACK), output_type="ndarray")
     return np.asarray(pairs, dtype=np.intp).reshape(-1, 2)
