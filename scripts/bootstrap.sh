@@ -2,7 +2,7 @@
 # Create/refresh the project's virtual environment idempotently.
 # Installs the apt package libusb-1.0-0 when missing (as root), pins torch to the
 # CPU wheel that lies on this machine's disk, then installs the project with its
-# dev extras in editable mode.
+# dev extras in editable mode and compiles the numba kernels (trainer.topology.warmup).
 set -euo pipefail
 VENV=${VENV:-.venv}
 PYTHON=${PYTHON:-python3}
@@ -31,3 +31,6 @@ if ! "$VENV/bin/python" -c 'import torch, sys; sys.exit(0 if torch.__version__.s
 fi
 echo "bootstrap: installing topo-nbv[dev]"
 quiet "$VENV/bin/python" -m pip install -q -e '.[dev]'
+# Compile the Betti engine's numba kernels into numba's disk cache now rather than at a
+# user's first command (about 15 s the first time, under a second once cached).
+"$VENV/bin/python" -m trainer.topology.warmup

@@ -185,7 +185,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not args.quiet:
         where = ", ".join(str(d) for d in dirs) or "no cache directory"
         what = (f"compiled {misses} kernel signatures" if misses
-                else f"{hits} kernel signatures already compiled")
+                else f"{hits} kernel signatures loaded from the cache")
         stale = f" (dropped {dropped} stale cache files)" if dropped else ""
         print(f"warm-up: {what} in {dt:.1f} s{stale}; numba cache: {where}")
     return 0
