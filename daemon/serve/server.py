@@ -125,8 +125,11 @@ class RigServer:
         self.intrinsics: CameraIntrinsics | None = None
         self.clients_served = 0
         self.requests_served = 0
+        # the live view's status: refreshed by this (main) thread after each request and
+        # read by the publisher's thread, which must not walk the episode's captures
+        self._live_status: dict[str, Any] = self.status_fields()
         if live is not None:
-            live.set_status_source(self.status_fields)
+            live.set_status_source(lambda: self._live_status)
 
     # ------------------------------------------------------------ listening
     def listen(self) -> str:
@@ -295,6 +298,7 @@ class RigServer:
                         self._send(conn, self._too_long(len(line)))
                         continue
                     reply, greeted, done = self._handle_line(line.rstrip(b"\r"), greeted)
+                    self._live_status = self.status_fields()
                     self._send(conn, reply)
                     if done:
                         return
@@ -330,6 +334,7 @@ class RigServer:
             self._moved = False
             self._pose = None
             log.info("event=parked reason=client_gone")
+        self._live_status = self.status_fields()
 
     def _end_episode(self) -> None:
         ep, self._episode = self._episode, None
