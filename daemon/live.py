@@ -193,11 +193,12 @@ class LivePublisher:
             raise
         self._thread = threading.Thread(target=self._run, name="nbv-live-view", daemon=True)
         self._thread.start()
-        where = "" if self.address.is_loopback else (
-            " (reachable from the network: anyone who can reach this port sees the rig's "
-            "data; the traffic is not encrypted)")
-        log.info("event=live_view url=%s topics=%d%s", self.url, len(self._channels) + 1,
-                 where)
+        if self.address.is_loopback:
+            log.info("event=live_view url=%s topics=%d", self.url, len(self._channels) + 1)
+        else:
+            log.warning("event=live_view url=%s topics=%d (reachable from the network: anyone "
+                        "who can reach this port sees the rig's data, unencrypted)", self.url,
+                        len(self._channels) + 1)
         return self
 
     def close(self) -> None:

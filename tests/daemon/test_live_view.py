@@ -27,7 +27,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 from mcap.records import Schema
-from websockets.exceptions import ConnectionClosed
+from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import ClientConnection, connect
 
 from daemon.cli import main
@@ -241,6 +241,27 @@ def test_channels_carry_the_recording_topics_and_ros2_schemas(live: LivePublishe
             assert ch["schema"] == topic.schema.text  # the recording's definition, verbatim
         status = client.channels[STATUS_TOPIC]
         assert (status["encoding"], status["schemaEncoding"]) == ("json", "jsonschema")
+
+
+def test_the_sdk_negotiates_its_own_subprotocol_name(live: LivePublisher) -> None:
+    """foxglove-sdk 0.30 accepts ``foxglove.sdk.v1`` only (docs/live-view.md, protocol
+    notes): a client offering just the classic name is refused."""
+    with pytest.raises(InvalidStatus) as info:
+        connect(live.url, subprotocols=["foxglove.websocket.v1"],  # type: ignore[list-item]
+                open_timeout=5)
+    assert info.value.response.status_code == 400
+    with viewer(live.url) as client:
+        assert client.ws.subprotocol in ("foxglove.sdk.v1", "foxglove.sdk.v1.1")
+        assert client.server_info["capabilities"] == []  # read-only: no client publishing
+
+
+def test_a_non_loopback_address_is_logged_as_reachable(caplog: pytest.LogCaptureFixture
+                                                       ) -> None:
+    caplog.set_level(logging.INFO, logger="daemon.live")
+    with LivePublisher(LiveAddress("0.0.0.0", 0)) as pub:
+        assert pub.url == f"ws://0.0.0.0:{pub.port}" and pub.port > 0
+    warned = [r for r in caplog.records if r.levelno == logging.WARNING]
+    assert len(warned) == 1 and "reachable from the network" in warned[0].getMessage()
 
 
 def test_a_subscriber_receives_and_decodes_a_capture(live: LivePublisher,
