@@ -157,3 +157,12 @@ def test_float64_beyond_float32_range_is_refused() -> None:
     head = header(size="8 8 8", data="binary", points=1)
     with pytest.raises(PcdError, match="float32 range"):
         parse_pcd(head.encode() + struct.pack("<3d", 1e300, 0, 0), "f.pcd")
+
+
+def test_packed_rgb_is_not_checked_only_xyz_must_be_finite() -> None:
+    # PCL's XYZRGBA packs colour into a float whose bits (alpha 0xFF) are a NaN
+    head = header(fields="x y z rgb", size="4 4 4 4", type_="F F F F", count="1 1 1 1",
+                  data="binary", points=1)
+    body = struct.pack("<3f", 0.01, 0.02, 0.5) + bytes.fromhex("102030ff")
+    c = parse_pcd(head.encode() + body, "rgb.pcd")
+    assert np.allclose(c.points_m, [[0.01, 0.02, 0.5]])
