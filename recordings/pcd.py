@@ -30,6 +30,7 @@ wrong. Only ``x``, ``y`` and ``z`` are returned; other fields are checked and ig
 
 from __future__ import annotations
 
+import io
 import math
 import re
 from dataclasses import dataclass
@@ -260,9 +261,17 @@ def _ascii_points(header: PcdHeader, body: bytes, source: str,
     except UnicodeDecodeError as exc:
         raise PcdError(f"{source}: ascii data holds a non-ASCII byte at data offset "
                        f"{exc.start}") from None
+    k = header.values_per_point
+    if header.points:  # fast path (numpy's C parser); any doubt: the checks below say why
+        try:
+            fast = np.loadtxt(io.StringIO(text), dtype=np.float64, ndmin=2, comments=None)
+        except ValueError:
+            pass
+        else:
+            if fast.shape == (header.points, k):
+                return fast
     lines = [(i, ln) for i, ln in enumerate(text.splitlines(), start=first_line)
              if ln.strip()]
-    k = header.values_per_point
     if len(lines) < header.points:
         raise PcdError(f"{source}: truncated: {len(lines)} point line(s) but POINTS "
                        f"{header.points} (the header claims more points than the file holds)")
