@@ -31,12 +31,14 @@ equal the read-back ticks, durations are 0, and there is no depth topic.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import fcntl
 import logging
 import os
 import re
 import shutil
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -283,17 +285,12 @@ def _capture(index: int, object_name: str, pose: PoseFile,
 
 
 # --------------------------------------------------------------------------- resume
-def _repair_unfinished(session: Path) -> list[Path]:
-    """Rebuild segments an interrupted import left without a footer (the original is
-    kept as ``.torn``), so the finished session verifies."""
+def _repair(paths: list[Path]) -> None:
+    """Rebuild segments an interrupted import left without a footer from their complete
+    captures (the original is kept as ``.torn``), so the finished session verifies."""
     from recordings.recover import recover_file
 
-    reader = open_session(session)
-    repairable = {DamageKind.NO_FOOTER, DamageKind.TRUNCATED}
-    todo = [seg.path for seg in reader.report.segments
-            if (not seg.finalized or seg.damage)
-            and {d.kind for d in seg.damage} <= repairable]
-    for path in todo:
+    for path in paths:
         tmp = path.with_name(path.name + ".recovering")
         tmp.unlink(missing_ok=True)
         res = recover_file(path, tmp)
@@ -309,14 +306,21 @@ def _repair_unfinished(session: Path) -> list[Path]:
         tmp.replace(path)
         log.warning("rebuilt unfinished segment %s (%d captures saved, %s); the original "
                     "is %s", path, res.saved, res.describe_dropped(), keep.name)
-    return todo
 
 
-def _existing(session: Path, frame: str) -> tuple[SessionMeta | None, set[tuple[int, int]],
-                                                  int, int]:
-    """(meta, poses recorded, next index, complete captures) of a session on disk."""
+@dataclass(frozen=True)
+class _Existing:
+    meta: SessionMeta | None
+    poses: set[tuple[int, int]]  # recorded completely
+    next_index: int
+    captures: int
+    unfinished: list[Path]  # segments whose writer died (no footer or a torn end only)
+
+
+def _existing(session: Path, frame: str) -> _Existing:
+    """What a session on disk holds (one pass of the reader)."""
     if not list_segments(session):
-        return None, set(), 0, 0
+        return _Existing(None, set(), 0, 0, [])
     reader = open_session(session)
     meta = reader.meta
     if meta.extra.get("import_source") != IMPORT_SOURCE:
@@ -333,7 +337,29 @@ def _existing(session: Path, frame: str) -> tuple[SessionMeta | None, set[tuple[
         poses.add((c.yaw_ticks, c.pitch_ticks))
         last = max(last, c.index)
         n += 1
-    return meta, poses, last + 1, n
+    repairable = {DamageKind.NO_FOOTER, DamageKind.TRUNCATED}
+    unfinished = [seg.path for seg in reader.report.segments
+                  if (not seg.finalized or seg.damage)
+                  and {d.kind for d in seg.damage} <= repairable]
+    return _Existing(meta, poses, last + 1, n, unfinished)
+
+
+@contextlib.contextmanager
+def _session_lock(session: Path) -> Iterator[None]:
+    """An exclusive flock on ``OBJECT/.SESSION.lock`` (the capture daemon's session lock
+    file), so two imports (or an import and a capture) never write one session."""
+    session.parent.mkdir(parents=True, exist_ok=True)
+    path = session.parent / f".{session.name}.lock"
+    fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise ReleaseImportError(f"{session}: another process is writing this session "
+                                     f"(its lock {path} is held)") from None
+        yield
+    finally:
+        os.close(fd)
 
 
 # --------------------------------------------------------------------------- import
@@ -361,28 +387,43 @@ def import_object(
     target = session_dir(Path(out_root), name, SESSION_ID)
     rig = RigGeometry()
     poses, bad, ignored = scan_pose_files(source_dir, rig)
-    repaired = _repair_unfinished(target) if list_segments(target) else []
-    meta, done, next_index, total = _existing(target, frame)
-    pending = [p for p in poses if (p.yaw_ticks, p.pitch_ticks) not in done]
-    already = len(poses) - len(pending)
-    if on_start is not None:
-        on_start(name, len(pending))
-    if meta is None:
-        meta = SessionMeta(
-            object_name=name, seed=0, planned_poses=len(poses),
-            software_version=software_version(), format_version=FORMAT_VERSION, rig=rig,
-            intrinsics=None, schedule="uniform", session_id=SESSION_ID,
-            extra=release_extra(frame, source_dir))
-    else:
-        meta = dataclasses.replace(meta, planned_poses=max(meta.planned_poses, len(poses)),
-                                   software_version=software_version())
-        rig = meta.rig
+    with _session_lock(target):
+        old = _existing(target, frame)
+        _repair(old.unfinished)
+        pending = [p for p in poses if (p.yaw_ticks, p.pitch_ticks) not in old.poses]
+        if on_start is not None:
+            on_start(name, len(pending))
+        if old.meta is None:
+            meta = SessionMeta(
+                object_name=name, seed=0, planned_poses=len(poses),
+                software_version=software_version(), format_version=FORMAT_VERSION, rig=rig,
+                intrinsics=None, schedule="uniform", session_id=SESSION_ID,
+                extra=release_extra(frame, source_dir))
+        else:
+            meta = dataclasses.replace(old.meta,
+                                       planned_poses=max(old.meta.planned_poses, len(poses)),
+                                       software_version=software_version())
+        imported, empty = _write(target, meta, pending, first_index=old.next_index,
+                                 frame=frame, fsync=fsync, bad=bad, on_file=on_file)
+    bad.sort(key=lambda b: b.path.name)
+    return ObjectImport(object_name=name, source_dir=source_dir, session_dir=target,
+                        imported=imported, empty=empty, already=len(poses) - len(pending),
+                        total_captures=old.captures + imported, bad=tuple(bad),
+                        ignored=tuple(ignored), repaired=tuple(old.unfinished))
+
+
+def _write(target: Path, meta: SessionMeta, pending: list[PoseFile], *, first_index: int,
+           frame: str, fsync: bool, bad: list[BadFile],
+           on_file: Callable[[Path, str], None] | None) -> tuple[int, int]:
+    """Read and record the pending files (bad ones appended to ``bad``); (captures
+    written, of which empty)."""
+    index = first_index
     imported = empty = 0
     writer: SessionWriter | None = None
     try:
         for pose in pending:
             try:
-                pts = load_release_cloud(pose.path, rig, frame)
+                pts = load_release_cloud(pose.path, meta.rig, frame)
             except PcdError as exc:
                 bad.append(BadFile(pose.path, str(exc).removeprefix(f"{pose.path}: ")))
                 if on_file is not None:
@@ -395,9 +436,9 @@ def import_object(
                 continue
             if writer is None:  # only a run with something to add writes a segment
                 writer = SessionWriter(target, meta, fsync=fsync)
-            capture = _capture(next_index, name, pose, pts)
+            capture = _capture(index, meta.object_name, pose, pts)
             writer.write_capture(capture)
-            next_index += 1
+            index += 1
             imported += 1
             empty += int(not capture.ok)
             if on_file is not None:
@@ -405,11 +446,7 @@ def import_object(
     finally:
         if writer is not None:
             writer.close()
-    bad.sort(key=lambda b: b.path.name)
-    return ObjectImport(object_name=name, source_dir=source_dir, session_dir=target,
-                        imported=imported, empty=empty, already=already,
-                        total_captures=total + imported, bad=tuple(bad),
-                        ignored=tuple(ignored), repaired=tuple(repaired))
+    return imported, empty
 
 
 def import_release(

@@ -254,3 +254,25 @@ def test_camera_frame_files(tmp_path: Path) -> None:
     (c,) = captures(obj.session_dir)
     assert np.allclose(c.points_m, cam, atol=1e-7)
     assert open_session(obj.session_dir).meta.extra["import_cloud_frame"] == "camera"
+
+
+def test_a_foreign_session_or_a_held_lock_is_refused_untouched(tmp_path: Path) -> None:
+    import fcntl
+
+    from recordings.synthetic import write_demo_session
+
+    src = make_tree(tmp_path / "src", "ascii", POSES[:2])
+    out = tmp_path / "out"
+    foreign = write_demo_session(out, "bunny", n_captures=2, session_id=SESSION_ID)
+    before = {p.name: p.read_bytes() for p in foreign.iterdir()}
+    code, _, stderr = run(str(src), "--out", str(out), "--no-fsync")
+    assert code == 2 and "not imported from the release" in stderr
+    assert {p.name: p.read_bytes() for p in foreign.iterdir()} == before
+    other = tmp_path / "out2"
+    lock = other / "bunny" / f".{SESSION_ID}.lock"
+    lock.parent.mkdir(parents=True)
+    with lock.open("w") as f:
+        fcntl.flock(f, fcntl.LOCK_EX)
+        code, _, stderr = run(str(src), "--out", str(other), "--no-fsync")
+    assert code == 2 and "another process is writing this session" in stderr
+    assert not (other / "bunny" / SESSION_ID).exists()
