@@ -249,10 +249,15 @@ def _flips(ref: Reference, work: Path, offsets: Sequence[int], name: str, *,
             if in_session:
                 d = work / f"flip{k}" / "demo" / "s1"
                 shutil.copytree(ref.session, d)
-                seg = list_segments(d)[0]
+                seg, *rest = list_segments(d)
                 seg.write_bytes(bytes(b))
+                must = set(ref.originals)
+                if k % 4 == 3:  # a one-segment session: no other segment to lean on
+                    for other in rest:
+                        other.unlink()
+                    must = set(ref.indices[:n_first])
                 got = list(open_session(d).captures(load_depth=True))
-                check_captures(got, ref, set(ref.originals), hit, "open_session")
+                check_captures(got, ref, must, hit, "open_session")
                 target = d
             else:
                 seg = work / f"flip{k}.mcap"
@@ -292,8 +297,9 @@ def chunk_flips(ref: Reference, work: Path, n: int, rng: np.random.Generator) ->
 def metadata_flips(ref: Reference, work: Path, n: int, rng: np.random.Generator) -> ClassResult:
     first_chunk = ref.chunks[0][0]
     offsets = sorted(int(o) for o in rng.choice(np.arange(0, first_chunk), n, replace=False))
-    return _flips(ref, work, offsets, "byte flips in metadata/header/attachments (every "
-                  "other file without footer)", in_session=True, footerless_every=2)
+    return _flips(ref, work, offsets, "byte flips in metadata/header/attachments (half "
+                  "without footer, a quarter in one-segment sessions)", in_session=True,
+                  footerless_every=2)
 
 
 def exhaustive_flips(ref: Reference, work: Path) -> list[ClassResult]:

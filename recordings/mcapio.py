@@ -280,25 +280,32 @@ class SegmentScan:
             self._finish()
             return self
         off, opcode, _, body = first
-        records: Iterator[tuple[int, int, bytes, bytes]] = self._records
+        rec: tuple[int, int, bytes, bytes] | None = first
         if opcode != Opcode.HEADER:
             if not self._resynced:
                 self._add_damage(off, DamageKind.CORRUPT, f"first record is "
                                  f"{_opname(opcode)}, not a Header")
                 self._finish()
                 return self
-            records = _chain_one(first, self._records)  # the framing resumed past it
+            # the framing resumed past a damaged header: ``first`` is already the next
         else:
             header = self._parse(off, opcode, body)
             if isinstance(header, Header):
                 self.header = header
-        # a malformed header is damage; the records after it are still framed
-        for rec in records:
+            rec = next(self._records, None)
+        # a malformed header is damage; the records after it are still framed. (Plain
+        # next() calls: wrapping the generator in another one would close it with it.)
+        while rec is not None:
             off, opcode, _, body = rec
             if opcode not in (Opcode.METADATA, Opcode.ATTACHMENT):
                 self._pushback = rec
                 break
             self._handle_preamble(off, opcode, body)
+            rec = next(self._records, None)
+        self._drop_unsealed()
+        missing = META_SESSION not in self.metadata or META_RIG not in self.metadata
+        if self.validate_crcs and missing and (self.damage or self._sealed):
+            self._rescue_metadata()
         self._check_format()
         if self.done or (self._pushback is None and self.damage):
             self._finish()
@@ -370,12 +377,19 @@ class SegmentScan:
         if isinstance(rec, Metadata):
             data = dict(rec.metadata)
             if self.validate_crcs:
-                bad = seal_mismatch(data)
+                bad = seal_mismatch(rec.name, data)
                 if bad is not None:
                     self._add_damage(off, DamageKind.CRC, f"metadata record {rec.name!r}: {bad} "
                                      "(record ignored)")
                     return
-            self.metadata.setdefault(rec.name, data)
+            old = self.metadata.get(rec.name)
+            if old is None:
+                self.metadata[rec.name] = data
+            elif SEAL_KEY in data and SEAL_KEY not in old and self.validate_crcs:
+                # the earlier record lost its seal key (a flip in it): the sealed copy wins
+                self.metadata[rec.name] = data
+                self._add_damage(off, DamageKind.CRC, f"metadata record {rec.name!r}: an "
+                                 f"earlier copy has lost its {SEAL_KEY} seal (this copy used)")
         elif isinstance(rec, Attachment):
             if self.validate_crcs:
                 (stored,) = struct.unpack("<I", body[-4:])
@@ -442,6 +456,9 @@ class SegmentScan:
                     channels[ch.id] = ch
                 elif op == Opcode.CHUNK_INDEX:
                     starts.append(int(ChunkIndex.read(stream).chunk_start_offset))
+                elif op in (Opcode.METADATA_INDEX, Opcode.ATTACHMENT_INDEX):
+                    (offset,) = struct.unpack_from("<Q", body, 0)  # both start with it
+                    starts.append(int(offset))
                 pos += RECORD_HEAD + n
         except Exception:  # untrusted bytes: a summary that does not parse is not used
             log.debug("%s: summary not usable", self.path, exc_info=True)
@@ -478,6 +495,39 @@ class SegmentScan:
                 return start
         return None
 
+    def _rescue_metadata(self) -> None:
+        """The preamble's framing broke before a session or rig record was read: look
+        for this package's metadata records (their copies) by their framing in the first
+        MiB and read the ones whose seal matches. The file position is restored."""
+        f = self._f
+        assert f is not None
+        here = f.tell()
+        limit = min(self.size_bytes, 1 << 20)
+        try:
+            f.seek(0)
+            data = f.read(limit)
+        finally:
+            f.seek(here)
+        i = data.find(b"\x0c", len(MAGIC))
+        while i >= 0:
+            if _looks_like_metadata(data[i:i + 64], i, self.size_bytes):
+                (length,) = struct.unpack_from("<Q", data, i + 1)
+                body = data[i + RECORD_HEAD:i + RECORD_HEAD + length]
+                if len(body) == length:
+                    try:
+                        stream = ReadDataStream(io.BytesIO(body))
+                        found = Metadata.read(stream)
+                        whole = stream.count == len(body)
+                    except Exception:  # untrusted bytes
+                        whole = False
+                    data_ok = whole and SEAL_KEY in found.metadata and \
+                        seal_mismatch(found.name, dict(found.metadata)) is None
+                    if data_ok and found.name not in self.metadata:
+                        self.metadata[found.name] = dict(found.metadata)
+                        self._add_damage(i, DamageKind.CORRUPT, f"metadata record "
+                                         f"{found.name!r} found past damaged framing (used)")
+            i = data.find(b"\x0c", i + 1)
+
     def _zeros_to_end(self, off: int) -> bool:
         """Whether every byte from ``off`` to the end of the file is zero."""
         f = self._f
@@ -492,8 +542,10 @@ class SegmentScan:
     def _scan_for_chunk(self, start: int, *, exclude: int = -1) -> int | None:
         """Without a summary: the offset of the next record from ``start`` on that is
         framed exactly like a chunk (opcode, a length within the file, a known
-        compression and a records length that adds up). Random bytes match that with a
-        probability of about 2**-90; the chunk's CRC is checked when it is read."""
+        compression and a records length that adds up; random bytes match that with a
+        probability of about 2**-90, and the chunk's CRC is checked when it is read) or
+        like one of this package's metadata records (``topo_nbv.`` name; its seal is
+        checked when it is read)."""
         f = self._f
         assert f is not None
         block = 1 << 20
@@ -505,16 +557,23 @@ class SegmentScan:
                 data = f.read(block + head)
                 if not data:
                     return None
-                i = data.find(b"\x06")
-                while 0 <= i < block:
+                cands: list[int] = []
+                for byte in (b"\x06", b"\x0c"):
+                    i = data.find(byte)
+                    while 0 <= i < block:
+                        cands.append(i)
+                        i = data.find(byte, i + 1)
+                for i in sorted(cands):
                     at = pos + i
+                    if at == exclude:
+                        continue
                     cand = data[i:i + head]
                     if len(cand) < head:
                         f.seek(at)
                         cand = f.read(head)
-                    if at != exclude and _looks_like_chunk(cand, at, self.size_bytes):
+                    if (_looks_like_chunk(cand, at, self.size_bytes)
+                            or _looks_like_metadata(cand, at, self.size_bytes)):
                         return at
-                    i = data.find(b"\x06", i + 1)
                 pos += block
             return None
         except OSError:
@@ -528,7 +587,7 @@ class SegmentScan:
             return None
         how = "listed in the summary" if self._summary_loaded else "found by scanning"
         self._add_damage(off, DamageKind.CORRUPT, f"{detail}; reading resumes at the next "
-                         f"chunk, at byte {nxt} ({how})")
+                         f"chunk or metadata record, at byte {nxt} ({how})")
         self._resynced = True
         return nxt
 
@@ -890,6 +949,19 @@ def _looks_like_chunk(head: bytes, at: int, size: int) -> bool:
         return False
     (records_len,) = struct.unpack_from("<Q", head, 41 + clen)
     return bool(records_len == length - (8 + 8 + 8 + 4 + 4 + clen + 8))
+
+
+def _looks_like_metadata(head: bytes, at: int, size: int) -> bool:
+    """Whether the bytes at ``at`` frame one of this package's Metadata records (opcode,
+    a length within the file, a ``topo_nbv.`` name)."""
+    if len(head) < 22 or head[0] != Opcode.METADATA:
+        return False
+    (length,) = struct.unpack_from("<Q", head, 1)
+    (name_len,) = struct.unpack_from("<I", head, RECORD_HEAD)
+    if at + RECORD_HEAD + length > size or not 9 <= name_len <= 40 or name_len + 8 > length:
+        return False
+    name = head[RECORD_HEAD + 4:RECORD_HEAD + 4 + name_len]
+    return name.startswith(b"topo_nbv.") and (len(name) < name_len or name.isascii())
 
 
 def _damaged_magic(start: bytes) -> bool:

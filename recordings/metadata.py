@@ -12,7 +12,8 @@ with the same three records (before any schema, channel or chunk):
 
 The JSON values are the source of truth when reading back; the flat copies are checked
 for nothing. Each of these records carries a ``crc32`` key (:func:`seal`): the CRC32 of
-its other keys and values, so that a flipped byte inside a record is detected where it
+its name and its other keys and values, so that a flipped byte inside a record is
+detected where it
 is read, not only by the data-section CRC at the end of a finalized file. Records
 without the key (files written before it existed) are accepted as they are.
 """
@@ -43,26 +44,27 @@ META_RECOVERED = "topo_nbv.recovered"
 SEAL_KEY = "crc32"
 
 
-def _seal_crc(record: Mapping[str, str]) -> str:
-    items = sorted((k, v) for k, v in record.items() if k != SEAL_KEY)
-    text = json.dumps(items, separators=(",", ":"), ensure_ascii=False)
+def _seal_crc(name: str, record: Mapping[str, str]) -> str:
+    items = sorted([k, v] for k, v in record.items() if k != SEAL_KEY)
+    text = json.dumps([name, items], separators=(",", ":"), ensure_ascii=False)
     return f"{zlib.crc32(text.encode('utf-8')):08x}"
 
 
-def seal(record: Mapping[str, str]) -> dict[str, str]:
-    """``record`` plus its ``crc32`` key (CRC32 of the sorted other items as JSON)."""
+def seal(name: str, record: Mapping[str, str]) -> dict[str, str]:
+    """``record`` plus its ``crc32`` key: CRC32 of the JSON of the record's name and its
+    other items as a sorted list of pairs."""
     out = {k: v for k, v in record.items() if k != SEAL_KEY}
-    out[SEAL_KEY] = _seal_crc(out)
+    out[SEAL_KEY] = _seal_crc(name, out)
     return out
 
 
-def seal_mismatch(record: Mapping[str, str]) -> str | None:
-    """Why a sealed record's content does not match its ``crc32``; None if it does or the
-    record carries no seal (older files)."""
+def seal_mismatch(name: str, record: Mapping[str, str]) -> str | None:
+    """Why a sealed record's name and content do not match its ``crc32``; None if they
+    do or the record carries no seal (older files)."""
     stored = record.get(SEAL_KEY)
     if stored is None:
         return None
-    actual = _seal_crc(record)
+    actual = _seal_crc(name, record)
     return None if stored == actual else f"record CRC {actual} != stored {stored}"
 
 
@@ -123,11 +125,12 @@ def session_records(meta: SessionMeta) -> dict[str, dict[str, str]]:
         if meta.intrinsics is None
         else repr(meta.intrinsics.depth_scale_m),
     }
-    return {META_SESSION: seal(session), META_RIG: seal(rig_rec)}
+    return {META_SESSION: seal(META_SESSION, session), META_RIG: seal(META_RIG, rig_rec)}
 
 
 def segment_record(info: SegmentInfo) -> dict[str, str]:
-    return seal({"segment_index": str(info.segment_index), "created_ns": str(info.created_ns)})
+    return seal(META_SEGMENT, {"segment_index": str(info.segment_index),
+                               "created_ns": str(info.created_ns)})
 
 
 def parse_segment_record(data: dict[str, str]) -> SegmentInfo | None:

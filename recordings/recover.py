@@ -76,7 +76,7 @@ def recover_file(source: Path, output: Path, *, compression: str = "zstd",
         metadata = {name: dict(rec) for name, rec in scan.metadata.items()
                     if name != META_RECOVERED}
         attachments = {a.name: bytes(a.data) for a in scan.attachments}
-        out = SegmentFile(output, compression=compression, fsync=fsync,
+        out = SegmentFile(output, compression=compression, fsync=fsync, metadata_copies=2,
                           metadata=metadata, attachments=attachments,
                           library=scan.header.library if scan.header else None)
         saved = 0
@@ -102,7 +102,7 @@ def recover_file(source: Path, output: Path, *, compression: str = "zstd",
     damage = tuple(scan.damage)
     # the summary of what happened goes in after the data (a metadata record may come
     # anywhere in MCAP; readers collect them all)
-    out.add_metadata(META_RECOVERED, seal({
+    out.add_metadata(META_RECOVERED, seal(META_RECOVERED, {
         "source": str(source),
         "saved_captures": str(saved),
         "lost_captures": str(len(lost)),

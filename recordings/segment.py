@@ -121,6 +121,7 @@ class SegmentFile:
         metadata: Mapping[str, Mapping[str, str]] | None = None,
         attachments: Mapping[str, bytes] | None = None,
         library: str | None = None,
+        metadata_copies: int = 1,
     ) -> None:
         if compression not in COMPRESSIONS:
             raise WriterError(
@@ -158,6 +159,11 @@ class SegmentFile:
                 self._w.add_metadata(name, dict(data))
             for name, blob in (attachments or {}).items():
                 self._w.add_attachment(now, now, name, media_type(name), bytes(blob))
+            # further copies after the attachments: a damaged record (or one whose
+            # length grew over its neighbours) leaves a copy elsewhere in the preamble
+            for _ in range(metadata_copies - 1):
+                for name, data in (metadata or {}).items():
+                    self._w.add_metadata(name, dict(data))
             self._f.flush()
             if self.fsync:
                 os.fsync(self._f.fileno())

@@ -128,6 +128,7 @@ class SessionWriter:
             compression=self.compression,
             fsync=self.fsync,
             metadata=records,
+            metadata_copies=2,
             attachments=self.attachments,
         )
         self._next_number = number + 1

@@ -166,12 +166,12 @@ def test_newer_format_version_is_refused(session_dir: Path) -> None:
     (seg,) = list_segments(session_dir)
     raw = seg.read_bytes()
     key = b"format_version\x01\x00\x00\x001"
-    assert raw.count(key) == 1
+    assert raw.count(key) == 2  # the record and its copy
     # a newer writer seals its record: change the version and the seal together
     record = session_records(meta)[META_SESSION]
-    newer = seal({**record, "format_version": "9"})
+    newer = seal(META_SESSION, {**record, "format_version": "9"})
     old_crc, new_crc = record[SEAL_KEY].encode(), newer[SEAL_KEY].encode()
-    assert raw.count(old_crc) == 1
+    assert raw.count(old_crc) == 2
     seg.write_bytes(raw.replace(key, key[:-1] + b"9").replace(old_crc, new_crc))
     with pytest.raises(FormatError, match="format version 9 is not supported"):
         open_session(session_dir)
@@ -179,8 +179,8 @@ def test_newer_format_version_is_refused(session_dir: Path) -> None:
     seg.write_bytes(raw.replace(key, key[:-1] + b"9"))
     with SegmentScan(seg) as scan:
         assert scan.meta is None
-        assert [d.kind for d in scan.damage] == [DamageKind.CRC]
-        assert "topo_nbv.session" in scan.damage[0].detail
+        assert [d.kind for d in scan.damage] == [DamageKind.CRC, DamageKind.CRC]
+        assert all("topo_nbv.session" in d.detail for d in scan.damage)
 
 
 def test_empty_and_missing_paths(tmp_path: Path) -> None:

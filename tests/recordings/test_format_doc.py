@@ -24,10 +24,10 @@ from tests.recordings.conftest import demo_captures, write_session
 yaml = pytest.importorskip("yaml")  # PyYAML comes with the dependencies, but is not one
 
 
-def _doc_crc(record: dict[str, str]) -> str:
-    """FORMAT.md: CRC32 of the JSON of the sorted [key, value] pairs, ',' and ':'."""
+def _doc_crc(name: str, record: dict[str, str]) -> str:
+    """FORMAT.md: CRC32 of the JSON of [name, sorted [key, value] pairs], ',' and ':'."""
     items = sorted([k, v] for k, v in record.items() if k != "crc32")
-    text = json.dumps(items, separators=(",", ":"), ensure_ascii=False)
+    text = json.dumps([name, items], separators=(",", ":"), ensure_ascii=False)
     return f"{zlib.crc32(text.encode('utf-8')):08x}"
 
 
@@ -42,9 +42,11 @@ def test_channels_and_metadata_as_documented(session_dir: Path) -> None:
             qos = yaml.safe_load(ch.metadata["offered_qos_profiles"])
             assert isinstance(qos, list) and len(qos) == 1, ch.topic
             assert (qos[0]["reliability"], qos[0]["durability"], qos[0]["history"]) == (1, 2, 1)
-        records = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
-    for name in ("topo_nbv.session", "topo_nbv.rig", "topo_nbv.segment"):
-        assert records[name]["crc32"] == _doc_crc(records[name]), name
+        records = [(m.name, dict(m.metadata)) for m in reader.iter_metadata()]
+    names = [n for n, _ in records]
+    assert names == ["topo_nbv.session", "topo_nbv.rig", "topo_nbv.segment"] * 2
+    for name, rec in records:
+        assert rec["crc32"] == _doc_crc(name, rec), name
 
 
 def test_make_reader_raises_on_a_torn_file_as_documented(session_dir: Path,
@@ -67,7 +69,7 @@ def test_make_reader_raises_on_a_torn_file_as_documented(session_dir: Path,
 def test_files_without_seals_or_qos_still_read(session_dir: Path, tmp_path: Path,
                                                monkeypatch: pytest.MonkeyPatch) -> None:
     """Files written before the crc32 keys and offered_qos_profiles existed."""
-    monkeypatch.setattr(metadata_mod, "seal", dict)
+    monkeypatch.setattr(metadata_mod, "seal", lambda name, record: dict(record))
     monkeypatch.setattr(segment_mod, "channel_metadata", lambda source=None: dict(source or {}))
     caps = demo_captures(3)
     write_session(session_dir, caps)

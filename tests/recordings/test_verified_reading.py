@@ -212,14 +212,16 @@ def test_damaged_magic_and_lost_session_record_name(tmp_path: Path) -> None:
     _flip(raw, name + 10, first)  # the session record's name
     reader = open_session(d)
     assert [c.index for c in reader.captures()] == list(range(N))
-    assert any("no 'topo_nbv.session'" in x.detail for x in reader.report.damage)
+    # the flipped record is damage (its seal covers its name); its copy is used
+    assert any("CRC" in x.detail for x in reader.report.damage)
+    assert reader.report.segments[0].captures == 3
 
 
 def test_a_zero_filled_tail_is_a_torn_end(ref: tuple[Path, list[Capture]],
                                           tmp_path: Path) -> None:
     """A power cut can leave the file's last blocks as zeros: still a torn end (the
     daemon's resume repairs those), not corruption."""
-    seg, caps = ref
+    seg, _ = ref
     chunks = _chunks(seg)
     raw = seg.read_bytes()[: chunks[3][0]] + bytes(5000)
     path = tmp_path / "zeros.mcap"
