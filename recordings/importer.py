@@ -45,7 +45,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from recordings.errors import RecordingError
+from recordings.errors import InvalidCaptureError, RecordingError
 from recordings.layout import is_valid_name, list_segments, session_dir
 from recordings.mcapio import DamageKind
 from recordings.metadata import FORMAT_VERSION
@@ -277,10 +277,10 @@ def _capture(index: int, object_name: str, pose: PoseFile,
         pitch_ticks=pose.pitch_ticks,
         reached_tolerance=True,
         move_duration_s=0.0,
-        stamp_ns=pose.mtime_ns,
+        stamp_ns=max(pose.mtime_ns, 0),
         points_m=points_m if ok else np.zeros((0, 3), np.float32),
         failure_reason="" if ok else f"release file {pose.path.name} holds no points",
-        move_started_ns=pose.mtime_ns,
+        move_started_ns=max(pose.mtime_ns, 0),
     )
 
 
@@ -437,7 +437,13 @@ def _write(target: Path, meta: SessionMeta, pending: list[PoseFile], *, first_in
             if writer is None:  # only a run with something to add writes a segment
                 writer = SessionWriter(target, meta, fsync=fsync)
             capture = _capture(index, meta.object_name, pose, pts)
-            writer.write_capture(capture)
+            try:
+                writer.write_capture(capture)
+            except InvalidCaptureError as exc:  # nothing written, the writer stays usable
+                bad.append(BadFile(pose.path, f"cannot be recorded: {exc}"))
+                if on_file is not None:
+                    on_file(pose.path, BAD)
+                continue
             index += 1
             imported += 1
             empty += int(not capture.ok)
