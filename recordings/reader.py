@@ -15,7 +15,7 @@ from pathlib import Path
 from recordings.convert import capture_from_messages
 from recordings.errors import FormatError, NotASessionError, RecordingError
 from recordings.layout import SessionRef, find_session_dirs, list_segments
-from recordings.mcapio import Damage, IncompleteCapture, RawGroup, SegmentScan
+from recordings.mcapio import Damage, DamageKind, IncompleteCapture, RawGroup, SegmentScan
 from recordings.schemas import TOPIC_CAMERA_INFO, TOPIC_CLOUD, TOPIC_DEPTH
 from recordings.types import Capture, SessionMeta
 
@@ -211,15 +211,24 @@ class SessionReader:
         return {c.index for c in self.captures()}
 
     def attachments(self) -> dict[str, bytes]:
-        """The attachments (firmware config files) of the first readable segment."""
+        """The attachments (firmware config files, ground truth mesh), each from the first
+        segment where its CRC holds (every segment carries them; one whose copy is
+        damaged does not lose it)."""
+        out: dict[str, bytes] = {}
+        names: set[str] | None = None  # what an undamaged segment holds
         for path in self.segments:
             try:
                 with SegmentScan(path) as scan:
-                    if scan.attachments or scan.meta is not None:
-                        return {a.name: bytes(a.data) for a in scan.attachments}
+                    for a in scan.attachments:
+                        out.setdefault(a.name, bytes(a.data))
+                    damaged = any(d.kind is DamageKind.CRC for d in scan.damage)
+                    if not damaged and (scan.attachments or scan.meta is not None):
+                        names = {a.name for a in scan.attachments}
             except RecordingError:
                 continue
-        return {}
+            if names is not None and names <= set(out):
+                break
+        return out
 
 
 def _read_meta(path: Path) -> SessionMeta | None:

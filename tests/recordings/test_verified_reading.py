@@ -231,3 +231,18 @@ def test_a_zero_filled_tail_is_a_torn_end(ref: tuple[Path, list[Capture]],
     with SegmentScan(path) as scan:
         list(scan.groups())
     assert [d.kind for d in scan.damage] == [DamageKind.TRUNCATED]
+
+
+def test_a_damaged_attachment_comes_from_another_segment(tmp_path: Path) -> None:
+    from tests.recordings.conftest import ATTACHMENTS
+
+    d = tmp_path / "rec" / "demo" / "s1"
+    write_session(d, demo_captures(4), captures_per_segment=2)
+    first = list_segments(d)[0]
+    raw = first.read_bytes()
+    at = raw.index(b"[yaw]\nid = 2")
+    _flip(raw, at + 3, first)
+    reader = open_session(d)
+    assert reader.attachments() == ATTACHMENTS
+    with SegmentScan(first) as scan:
+        assert {a.name for a in scan.attachments} == set(ATTACHMENTS) - {"motors.toml"}
