@@ -202,3 +202,27 @@ def test_unwritable_default_view_store_is_a_message(tmp_path: Path) -> None:
     with pytest.raises(StoreError) as err:
         _open_lock(rec / ".viewstore")
     assert err.value.path == rec / ".viewstore"
+
+
+def test_cloud_reader_agrees_with_the_import_pcd_reader(tmp_path: Path) -> None:
+    """Two independent PCD readers (trainer.cloudio for clouds given to the CLIs,
+    recordings.pcd for ``nbv-rec import``) read the same points and refuse the same
+    malformed files (binary_compressed aside, which recordings.pcd refuses by design)."""
+    from recordings.pcd import PcdError, parse_pcd
+
+    pts = _cloud()
+    for path in _open3d_files(tmp_path, pts):
+        if path.suffix != ".pcd" or b"binary_compressed" in path.read_bytes()[:400]:
+            continue
+        ours = read_cloud(path)
+        theirs = parse_pcd(path.read_bytes(), str(path)).points_m
+        np.testing.assert_allclose(ours, theirs, atol=1e-6, err_msg=path.name)
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    for p in _malformed(bad):
+        if p.suffix != ".pcd" or b"binary_compressed" in p.read_bytes()[:400]:
+            continue
+        with pytest.raises(CloudFileError):
+            read_cloud(p)
+        with pytest.raises(PcdError):
+            parse_pcd(p.read_bytes(), str(p))
