@@ -130,3 +130,28 @@ def test_stale_cache_files_are_dropped_and_others_kept(tmp_path: Path) -> None:
     assert ours[0].exists()
     assert drop_stale_cache(tmp_path, "0" * 64) == 1  # sources changed since
     assert not ours[0].exists()
+
+
+def test_the_set_up_step_drops_stale_kernels_warms_up_and_stamps(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``python -m trainer.topology.warmup`` (here without compiling: the cache directory
+    and the warm-up itself are stand-ins)."""
+    from trainer.topology import warmup
+
+    stale = tmp_path / "views._union_sweep-286.py311.nbi"
+    stale.write_bytes(b"x")
+    (tmp_path / STAMP_NAME).write_text("0" * 64 + "\n")  # compiled from other sources
+    calls: list[tuple[str, ...]] = []
+    monkeypatch.setattr(warmup, "cache_dirs", lambda ks=None: [tmp_path])
+    monkeypatch.setattr(warmup, "warm_up", lambda parts=PARTS: calls.append(tuple(parts)))
+    assert warmup.main([]) == 0
+    assert calls == [PARTS]
+    assert not stale.exists()
+    assert (tmp_path / STAMP_NAME).read_text().strip() == sources_fingerprint()
+    out = capsys.readouterr().out
+    assert out.startswith("warm-up: ") and out.count("\n") == 1
+    assert "dropped 1 stale cache files" in out and str(tmp_path) in out
+    assert warmup.main(["--quiet"]) == 0  # again: nothing stale, nothing printed
+    assert capsys.readouterr().out == ""
+    assert calls == [PARTS, PARTS]
