@@ -4,6 +4,7 @@ saved model evaluates on given objects without retraining."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -147,3 +148,21 @@ def test_a_rewritten_paper_checkpoint_is_refused(run_dir: tuple[Path, BenchResul
     bundle.paper_checkpoint = copy
     with pytest.raises(DataError, match="not the paper network"):
         _ = bundle.paper
+
+
+def test_a_cross_validation_only_run_leaves_no_earlier_test_figures(
+        objects: dict[str, BenchObject], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import trainer.benchmark.run as bench_run
+
+    monkeypatch.setattr(bench_run, "CANDIDATES",
+                        (bench_run.Candidate("small", "view_only", max_iter=10),))
+    cfg = _cfg(tmp_path)
+    cfg.out_dir.mkdir(parents=True)
+    for name in ("coverage.png", "score_per_family.png", "choices.png"):  # an earlier run's
+        (cfg.out_dir / name).write_bytes(b"old")
+    res = run_on_objects(objects, dataclasses.replace(cfg, cv_only=True))
+    assert res.test is None
+    text = (cfg.out_dir / "report.md").read_text()
+    assert "Cross-validation only" in text and "Test families: single next view" not in text
+    assert not list(cfg.out_dir.glob("*.png"))

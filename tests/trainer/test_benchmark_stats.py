@@ -88,6 +88,17 @@ def test_ratio_interval_point_estimate() -> None:
     assert iv.low <= 1.0 <= iv.high
 
 
+def test_undefined_draws_are_left_out_and_counted() -> None:
+    # one of two states has a zero denominator: every draw of it alone is undefined
+    num, den = np.array([1.0, 0.0]), np.array([2.0, 0.0])
+    w = bootstrap_weights(np.array([0, 1]), 400, 0)
+    iv = ratio_interval(num, den, w)
+    alone = int(np.sum(w[:, 0] == 0))  # draws holding only the second state
+    assert alone > 0
+    assert iv.dropped_draws == alone
+    assert iv.low == pytest.approx(0.5) and iv.high == pytest.approx(0.5)
+
+
 # ------------------------------------------------------------------ lookup and table
 def _states(rewards: np.ndarray, obj: np.ndarray, action: np.ndarray) -> StateSet:
     n, _ = rewards.shape

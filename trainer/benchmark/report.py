@@ -160,11 +160,17 @@ def _episode_rows(episodes: object | None, cfg: BenchConfig) -> list[dict[str, A
     return episode_summary(episodes, cfg.auc_views, DEFAULT, cfg.n_boot, cfg.seed)
 
 
+#: The plots of a test evaluation (a cross-validation-only report removes earlier ones).
+TEST_PLOTS = ("coverage.png", "score_per_family.png", "choices.png")
+
+
 def write_report(result: BenchResult, cfg: BenchConfig) -> Path:
     out = cfg.out_dir
     out.mkdir(parents=True, exist_ok=True)
     ep_rows = _episode_rows(result.episodes, cfg)
     plots = _plots(result, ep_rows, out) if ep_rows and result.test is not None else []
+    for stale in sorted(set(TEST_PLOTS) - set(plots)):  # from an earlier run: not this one's
+        (out / stale).unlink(missing_ok=True)
     s = result.split
     lines = [
         "# NBV benchmark", "",

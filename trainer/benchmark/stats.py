@@ -11,12 +11,15 @@ two methods uses the same draws for both.
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
 from trainer.errors import DataError
+
+log = logging.getLogger(__name__)
 
 DEFAULT_BOOTSTRAP = 2000
 CONFIDENCE = 0.95
@@ -29,6 +32,7 @@ class Interval:
     estimate: float
     low: float
     high: float
+    dropped_draws: int = 0  # draws whose statistic was undefined (e.g. a zero denominator)
 
     @property
     def excludes_zero(self) -> bool:
@@ -63,12 +67,19 @@ def bootstrap_weights(
 
 
 def _interval(point: float, draws: NDArray[np.float64]) -> Interval:
-    d = draws[np.isfinite(draws)]
+    """The percentile interval of the finite ``draws``; the others (a draw whose
+    denominator is 0) are left out and counted, and logged when there are any."""
+    finite = np.isfinite(draws)
+    d = draws[finite]
+    dropped = int(draws.size - d.size)
+    if dropped:
+        log.warning("bootstrap: %d of %d draws undefined (zero denominator), left out",
+                    dropped, draws.size)
     if d.size == 0:
-        return Interval(point, float("nan"), float("nan"))
+        return Interval(point, float("nan"), float("nan"), dropped)
     a = (1.0 - CONFIDENCE) / 2.0
     lo, hi = np.quantile(d, [a, 1.0 - a])
-    return Interval(point, float(lo), float(hi))
+    return Interval(point, float(lo), float(hi), dropped)
 
 
 def ratio_interval(
