@@ -22,6 +22,7 @@ from typing import Any, ParamSpec, TypeVar
 
 import click
 
+from recordings.cli_import import import_cmd
 from recordings.cliutil import verbose_option
 from recordings.errors import RecordingError, WriterError
 
@@ -507,3 +508,6 @@ def synth_cmd(*, root: Path, object_name: str, captures: int, seed: int,
                            height=size[1], n_points=points, failed_every=failed_every,
                            captures_per_segment=per_segment)
     click.echo(str(d))
+
+
+main.add_command(import_cmd)
