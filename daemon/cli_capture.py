@@ -48,6 +48,10 @@ log = logging.getLogger("daemon.capture")
 
 EXIT_CONFIG = 2
 EXIT_LOCKED = 75
+#: daemon.schedule.MAX_POSES (a test keeps them equal): the bound of --poses. Not imported
+#: from there: that would load numpy into every ``nbv-capture`` start-up, ``--help`` too;
+#: the session checks the count again with ``check_pose_count``.
+MAX_POSES = 1_000_000
 
 
 class ConfigClickError(click.ClickException):
@@ -156,8 +160,9 @@ def check_finite(value: float | None, option: str) -> None:
               help="Object to capture (directory name; with --sim a catalogue object, see "
                    "`nbv-capture objects`, or the name of the --mesh).")
 @object_source_options
-@click.option("--poses", type=click.IntRange(min=1), default=5000, show_default=True,
-              envvar="NBV_CAPTURE_POSES", show_envvar=True, help="Planned number of poses.")
+@click.option("--poses", type=click.IntRange(min=1, max=MAX_POSES), default=5000,
+              show_default=True, envvar="NBV_CAPTURE_POSES", show_envvar=True,
+              help="Planned number of poses.")
 @click.option("--seed", type=click.IntRange(min=0, max=2**31 - 1), default=None,
               envvar="NBV_CAPTURE_SEED", show_envvar=True,
               help="Seed of the pose schedule (and of the simulated rig and camera "
@@ -360,8 +365,11 @@ def _run(*, choice: ObjectChoice, poses: int, seed: int | None, out: Path,
 # ------------------------------------------------------------------ status
 @click.command("status")
 @click.option("--object", "object_name", default=None, metavar="NAME",
-              help="Only this object (default: every daemon that left a status file).")
-@click.option("--json", "as_json", is_flag=True, help="Print JSON (for scripts).")
+              help="Only this object's sessions, each of them (the object's current session "
+                   "first; default: every daemon that left a status file).")
+@click.option("--json", "as_json", is_flag=True,
+              help="Print JSON (for scripts): a list of status documents, one per session "
+                   "(with --session: the one document).")
 @click.option("--runtime-dir", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Where the daemons' status files are (default as for `run`).")
 @click.option("--session", "session_dir", type=click.Path(exists=True, file_okay=False,
@@ -371,39 +379,74 @@ def status_cmd(object_name: str | None, as_json: bool, runtime_dir: Path | None,
                session_dir: Path | None) -> None:
     """Progress, rate, ETA, last error and bucket coverage of capture daemons.
 
+    Every session has its own status file, so two sessions of one object (another seed,
+    schedule or --out) are both listed.
+
     \b
     nbv-capture status                 every daemon (running or finished)
+    nbv-capture status --object bunny  every session of bunny, its current one first
     nbv-capture status --object bunny --json
     nbv-capture status --session captures/bunny/uniform-seed1774468189
     """
-    from daemon.status import format_status, list_status, read_status, status_dirs, status_path
+    from daemon.status import format_status, list_status, status_dirs
 
     if session_dir is not None:
-        snaps = [_snapshot_from_disk(session_dir)]
+        snap = _snapshot_from_disk(session_dir)
+        click.echo(json.dumps(json.loads(snap.to_json()), indent=2) if as_json
+                   else format_status(snap))
+        return
+    dirs = [runtime_dir] if runtime_dir is not None else status_dirs()
+    where = " or ".join(str(d) for d in dirs)
+    if object_name is not None:
+        snaps = _object_sessions(dirs, object_name)
+        if not snaps:
+            raise click.ClickException(
+                f"no status for object {object_name!r} in {where} (no daemon has run for "
+                "it since boot; use --session DIR to read a recording, or --runtime-dir)")
     else:
-        dirs = [runtime_dir] if runtime_dir is not None else status_dirs()
-        where = " or ".join(str(d) for d in dirs)
-        if object_name is not None:
-            paths = [status_path(d, object_name) for d in dirs]
-            found = [p for p in paths if p.exists()]
-            if not found:
-                raise click.ClickException(
-                    f"no status for object {object_name!r} in {where} (no daemon has run for "
-                    "it since boot; use --session DIR to read a recording, or --runtime-dir)")
-            try:
-                snaps = [read_status(found[0])]
-            except (OSError, ValueError, KeyError, TypeError) as exc:
-                raise click.ClickException(f"cannot read {found[0]}: {exc}") from exc
-        else:
-            snaps = [snap for d in dirs for snap in list_status(d)]
-            if not snaps and not as_json:
-                click.echo(f"no capture daemon status files in {where}")
-                return
+        snaps = _dedupe([snap for d in dirs for snap in list_status(d)])
+        if not snaps and not as_json:
+            click.echo(f"no capture daemon status files in {where}")
+            return
     if as_json:
-        docs = [json.loads(s.to_json()) for s in snaps]
-        click.echo(json.dumps(docs[0] if object_name or session_dir else docs, indent=2))
+        click.echo(json.dumps([json.loads(s.to_json()) for s in snaps], indent=2))
         return
     click.echo("\n\n".join(format_status(s) for s in snaps))
+
+
+def _dedupe(snaps: list[StatusSnapshot]) -> list[StatusSnapshot]:
+    """Each session once (the first directory that has it wins)."""
+    seen: set[str] = set()
+    out = []
+    for snap in snaps:
+        if snap.session_dir not in seen:
+            seen.add(snap.session_dir)
+            out.append(snap)
+    return out
+
+
+def _object_sessions(dirs: list[Path], object_name: str) -> list[StatusSnapshot]:
+    """Every session of ``object_name`` in ``dirs``: the one the object's link
+    (``<object>.status.json``) points at first, then the others, latest update first.
+    A link whose file cannot be read, with no other session to show, is an error naming
+    the file (exit 1)."""
+    from daemon.status import list_status, read_status, status_path
+
+    snaps = _dedupe([snap for d in dirs for snap in list_status(d, object_name)])
+    current: set[str] = set()
+    broken: list[tuple[Path, Exception]] = []
+    for d in dirs:
+        link = status_path(d, object_name)
+        if not (link.exists() or link.is_symlink()):
+            continue
+        try:
+            current.add(read_status(link).session_dir)
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            broken.append((link, exc))
+    if not snaps and broken:
+        bad, why = broken[0]
+        raise click.ClickException(f"cannot read {bad}: {why}")
+    return sorted(snaps, key=lambda s: (s.session_dir not in current, -s.updated_ns))
 
 
 def _snapshot_from_disk(session_dir: Path) -> StatusSnapshot:

@@ -54,6 +54,7 @@ import contextlib
 import ctypes
 import ctypes.util
 import functools
+import itertools
 import logging
 import os
 import shutil
@@ -61,7 +62,7 @@ import signal
 import sys
 import time
 from collections import deque
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Collection, Iterator, Mapping
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -69,10 +70,18 @@ from types import FrameType
 from typing import Any, Protocol
 
 from daemon import __version__
-from daemon.errors import DaemonError
+from daemon.errors import ConfigError, DaemonError
 from daemon.notify import SdNotifier
 from daemon.rig import Rig, describe
-from daemon.schedule import GENERATOR_NAME, MAX_SEED, PoseSchedule, PoseSpace, ScheduleKind
+from daemon.schedule import (
+    GENERATOR_NAME,
+    MAX_SEED,
+    PoseSchedule,
+    PoseSpace,
+    ScheduleKind,
+    check_pose_count,
+    remaining_indices,
+)
 from daemon.status import DaemonState, StatusSnapshot, status_path, write_status
 from recordings.mcapio import DamageKind
 from recordings.reader import SegmentReport
@@ -90,6 +99,11 @@ EXIT_ABORTED = 130
 
 class SessionMismatchError(DaemonError):
     """The session on disk was made with other settings than the ones given now."""
+
+
+class SessionConfigError(ConfigError, ValueError):
+    """An option of the session is out of range (the message names the option and the
+    value; the CLI exits 2). Also a ValueError, as these checks raised before."""
 
 
 class AbortNow(BaseException):
@@ -128,18 +142,22 @@ class SessionConfig:
 
     def __post_init__(self) -> None:
         if not self.object_name or "/" in self.object_name or self.object_name.startswith("."):
-            raise ValueError(f"object name {self.object_name!r} is not a valid directory name")
-        if self.poses < 1:
-            raise ValueError(f"--poses must be >= 1, got {self.poses}")
-        if not 0 <= self.seed <= MAX_SEED:
-            raise ValueError(f"--seed must be within 0..2**64-1 (the schedule's range), got "
-                             f"{self.seed}")
+            raise SessionConfigError(
+                f"object name {self.object_name!r} is not a valid directory name")
+        try:
+            check_pose_count(self.poses, "--poses")
+        except ConfigError as exc:
+            raise SessionConfigError(str(exc)) from None
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) \
+                or not 0 <= self.seed <= MAX_SEED:
+            raise SessionConfigError(f"--seed must be within 0..2**64-1 (the schedule's "
+                                     f"range), got {self.seed!r}")
         if self.captures_per_segment < 1:
-            raise ValueError(
+            raise SessionConfigError(
                 f"--captures-per-segment must be >= 1, got {self.captures_per_segment}"
             )
         if self.max_consecutive_failures < 1:
-            raise ValueError(
+            raise SessionConfigError(
                 f"max_consecutive_failures must be >= 1, got {self.max_consecutive_failures}"
             )
 
@@ -599,11 +617,13 @@ class CaptureSession:
             log.info("event=resume session=%s complete=%d/%d ok=%d failed=%d%s",
                      cfg.session_dir, len(pr.done), cfg.poses, pr.ok, pr.failed,
                      f" reader_report={existing.report!r}" if existing.report else "")
-        todo = [i for i in range(cfg.poses) if i not in pr.done]
+        # lazily: --poses may be up to MAX_POSES, the to-do list is never built
+        todo = _with_next(remaining_indices(cfg.poses, existing.done), cfg.poses)
+        first = next(todo, None)
         bar = _progress_bar(cfg, len(pr.done))
         try:
             with _redirect_logging(cfg.progress):
-                if not todo:
+                if first is None:
                     log.info("event=already_complete session=%s poses=%d", cfg.session_dir,
                              cfg.poses)
                     return self._finish(DaemonState.DONE, "session already complete", pr,
@@ -616,9 +636,9 @@ class CaptureSession:
                 self.notifier.ready(status=f"rig connected; {len(pr.done)}/{cfg.poses} poses")
                 self._status(force=True, state=DaemonState.RUNNING)
                 log.info("event=ready session=%s todo=%d first_index=%d", cfg.session_dir,
-                         len(todo), todo[0])
+                         cfg.poses - len(pr.done), first[0])
                 self.stop.on_abort(self.rig.abort)
-                state, reason = self._loop(todo, pr, bar)
+                state, reason = self._loop(itertools.chain([first], todo), pr, bar)
                 aborted = self.stop.abort_requested
                 return self._finish(state, reason, pr, park=not aborted, aborted=aborted)
         except AbortNow as exc:
@@ -635,10 +655,13 @@ class CaptureSession:
             if bar is not None:
                 bar.close()
 
-    def _loop(self, todo: list[int], pr: _Progress, bar: Any) -> tuple[DaemonState, str]:
+    def _loop(self, todo: Iterator[tuple[int, int]], pr: _Progress, bar: Any
+              ) -> tuple[DaemonState, str]:
+        """Visit ``todo``'s indices; each comes with the index after it (the next one not
+        complete once it is written, ``cfg.poses`` after the last), for the status."""
         cfg = self.cfg
         self._run_t0 = time.perf_counter()
-        for k, index in enumerate(todo):
+        for index, next_index in todo:
             if self.stop.stop_requested:
                 return DaemonState.STOPPED, f"stopped by {self.stop.reason}"
             t0 = time.perf_counter()
@@ -649,7 +672,7 @@ class CaptureSession:
                 return DaemonState.STOPPED, f"aborted by {self.stop.reason}"
             capture = result.to_capture(index, cfg.object_name)
             self._drain(pr, bar)  # the previous capture is on disk now
-            self._submit(capture, todo[k + 1] if k + 1 < len(todo) else cfg.poses)
+            self._submit(capture, next_index)
             t1 = time.perf_counter()
             tm = self.timing
             tm.n += 1
@@ -810,7 +833,17 @@ def release_free_memory() -> None:
         trim(0)
 
 
-def first_missing(done: set[int], planned: int) -> int:
+def _with_next(indices: Iterator[int], end: int) -> Iterator[tuple[int, int]]:
+    """``(index, the index after it)`` for each of ``indices``, ``end`` after the last:
+    a one-element look-ahead, so nothing but the iterator is held."""
+    cur = next(indices, None)
+    while cur is not None:
+        nxt = next(indices, None)
+        yield cur, end if nxt is None else nxt
+        cur = nxt
+
+
+def first_missing(done: Collection[int], planned: int) -> int:
     for i in range(planned):
         if i not in done:
             return i

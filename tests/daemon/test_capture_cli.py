@@ -171,7 +171,7 @@ def test_full_session_is_a_valid_recording(
     out = subprocess.run([str(BIN / "nbv-capture"), "status", "--object", "bunny", "--json",
                           "--runtime-dir", str(env.run_dir)], capture_output=True, text=True,
                          check=True)
-    st = json.loads(out.stdout)
+    [st] = json.loads(out.stdout)  # one document per session of the object: one session
     assert st["state"] == "done" and st["completed"] == POSES and st["ok"] == POSES
     assert sum(st["bucket_counts"]) == POSES and st["alive"] is False
 

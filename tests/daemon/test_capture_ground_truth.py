@@ -95,7 +95,7 @@ def test_sim_session_records_object_metadata_and_ground_truth(
     status = CliRunner().invoke(main, ["status", "--object", OBJECT, "--json",
                                        "--runtime-dir", str(tmp_path / "run")])
     assert status.exit_code == 0, status.output
-    doc = json.loads(status.output)
+    [doc] = json.loads(status.output)  # a list: every session of the object (one here)
     assert doc["seed"] == seed and doc["session_dir"] == str(session_dir)
 
 

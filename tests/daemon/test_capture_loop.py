@@ -21,6 +21,7 @@ import pytest
 
 from daemon.camera.base import DepthFrame
 from daemon.camera.errors import CameraStateError, DeviceLostError, FrameTimeoutError
+from daemon.errors import ConfigError, DaemonError
 from daemon.motors.base import MoveResult
 from daemon.motors.errors import (
     BusClosedError,
@@ -30,7 +31,7 @@ from daemon.motors.errors import (
 )
 from daemon.notify import SdNotifier
 from daemon.rig import Rig, RigPolicy
-from daemon.schedule import Pose, PoseSchedule, ScheduleKind
+from daemon.schedule import MAX_POSES, Pose, PoseSchedule, ScheduleKind
 from daemon.session import (
     EXIT_ABORTED,
     EXIT_FAILED,
@@ -38,6 +39,7 @@ from daemon.session import (
     AbortNow,
     CaptureSession,
     SessionConfig,
+    SessionConfigError,
     StopRequest,
 )
 from daemon.status import DaemonState, read_status, status_path
@@ -318,6 +320,71 @@ def test_full_run_writes_every_index_once_at_the_schedule_poses(tmp_path: Path) 
     assert st.state is DaemonState.DONE and st.completed == 12 and st.ok == 12
     assert sum(st.bucket_counts) == 12 and st.pid == os.getpid()
     assert result.timing.n == 12 and result.timing.overhead_s >= 0
+
+
+def test_a_plan_of_max_poses_never_builds_its_index_list(tmp_path: Path) -> None:
+    """Issue 19.6: the to-do list is walked lazily. A list of MAX_POSES indices alone is
+    8 MB of pointers (and 28 MB of int objects); the whole run stays far below that."""
+    import tracemalloc
+
+    make_session(tmp_path / "warm-up", FakeBus(), poses=3).run()  # lazy imports, caches
+    stop = StopRequest()
+    bus = FakeBus(on_move=lambda n: stop.handle_signal("SIGTERM") if n == 2 else None)
+    tracemalloc.start()
+    try:
+        session = make_session(tmp_path, bus, poses=MAX_POSES, stop=stop)
+        result = session.run()
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert result.state is DaemonState.STOPPED and result.planned == MAX_POSES
+    assert [c.index for c in written()] == [0, 1, 2]  # index 2 was in flight at the signal
+    assert peak < 2 * 2**20, f"peak {peak / 2**20:.1f} MiB"
+    st = read_status(status_path(tmp_path / "run", "cube"))
+    assert (st.planned, st.completed, st.next_index) == (MAX_POSES, 3, 3)
+
+
+def test_a_plan_beyond_max_poses_is_refused_naming_the_option(tmp_path: Path) -> None:
+    with pytest.raises(SessionConfigError,
+                       match=r"--poses = 1000001 is outside 1\.\.1,000,000") as info:
+        SessionConfig(object_name="cube", out_dir=tmp_path, poses=MAX_POSES + 1)
+    # typed under the daemon's root; still a ValueError for callers that caught that
+    assert isinstance(info.value, ConfigError) and isinstance(info.value, DaemonError)
+    assert isinstance(info.value, ValueError)
+    for bad in (0, -1, 10**9):
+        with pytest.raises(SessionConfigError, match=f"--poses = {bad} is outside"):
+            SessionConfig(object_name="cube", out_dir=tmp_path, poses=bad)
+    with pytest.raises(SessionConfigError, match="--poses must be an integer"):
+        SessionConfig(object_name="cube", out_dir=tmp_path, poses=True)
+    with pytest.raises(SessionConfigError, match=r"--seed .* got 18446744073709551616"):
+        SessionConfig(object_name="cube", out_dir=tmp_path, seed=2**64)
+    assert SessionConfig(object_name="cube", out_dir=tmp_path, poses=MAX_POSES).poses \
+        == MAX_POSES
+    assert not tmp_path.joinpath("cube").exists()  # refused before anything is created
+
+
+def test_resumed_indices_are_skipped_and_the_next_index_looks_ahead(tmp_path: Path) -> None:
+    """The lazy to-do list with a gap: the status's next index is the next one not
+    complete, also across indices completed by an earlier run."""
+    from daemon.session import ExistingSession
+
+    session = make_session(tmp_path, FakeBus(), poses=8)
+    done = frozenset({0, 1, 3, 4, 7})
+    seen: list[tuple[int, int]] = []
+    session.scan = lambda: ExistingSession(None, done, 5, 0, (0,) * 200)  # type: ignore[method-assign]
+    real_status = session._status
+
+    def spy(**changes: object) -> None:
+        if "next_index" in changes and "completed" in changes:
+            seen.append((int(changes["completed"]), int(changes["next_index"])))  # type: ignore[call-overload]
+        real_status(**changes)  # type: ignore[arg-type]
+
+    session._status = spy  # type: ignore[method-assign]
+    result = session.run()
+    assert result.state is DaemonState.DONE and result.completed == 8
+    assert [c.index for c in written()] == [2, 5, 6]
+    # after each write: (complete, next index not complete); first the resume, last the end
+    assert seen == [(5, 2), (6, 5), (7, 6), (8, 8), (8, 8)]
 
 
 def test_failed_poses_are_recorded_and_the_run_continues(tmp_path: Path) -> None:

@@ -137,3 +137,81 @@ def test_an_impossible_status_file_is_a_value_error_naming_it(tmp_path: Path) ->
     with pytest.raises(ValueError, match=r"mug\.status\.json"):
         read_status(path)
     assert list_status(tmp_path) == []  # skipped, not a crash of `nbv-capture status`
+
+
+# ------------------------------------------------------------------ nbv-capture status
+def _status_cli(*args: str) -> tuple[int, str]:
+    from click.testing import CliRunner
+
+    from daemon.cli import main
+
+    res = CliRunner().invoke(main, ["status", *args])
+    return res.exit_code, res.output
+
+
+def test_status_of_an_object_lists_every_session_current_first(tmp_path: Path) -> None:
+    """Issue 19.9: each session has its own file; ``status --object`` shows all of them,
+    the one the object's link points at (the first live session) first."""
+    path = status_path(tmp_path, "mug")
+    a = snapshot(session_dir="/x/mug/uniform-seed0", completed=10, updated_ns=5)
+    b = snapshot(session_dir="/y/mug/stratified-seed3", completed=77, schedule="stratified",
+                 updated_ns=9, pid=_dead_pid(), state=DaemonState.STOPPED)
+    write_status(path, a)  # a holds the link (alive, running)
+    write_status(path, b)  # b later, newer, but it does not take the link from a
+    write_status(status_path(tmp_path, "cup"), snapshot(object_name="cup",
+                                                        session_dir="/x/cup/uniform-seed0"))
+    code, out = _status_cli("--object", "mug", "--runtime-dir", str(tmp_path))
+    assert code == 0, out
+    assert out.count("object:    mug") == 2 and "cup" not in out
+    assert out.index("/x/mug/uniform-seed0") < out.index("/y/mug/stratified-seed3")
+    assert "10/5000 poses" in out and "77/5000 poses" in out
+    code, out = _status_cli("--object", "mug", "--json", "--runtime-dir", str(tmp_path))
+    assert code == 0, out
+    docs = json.loads(out)
+    assert [(d["session_dir"], d["completed"]) for d in docs] == [
+        ("/x/mug/uniform-seed0", 10), ("/y/mug/stratified-seed3", 77)]
+    assert [d["alive"] for d in docs] == [True, False]
+    # every session of every object, each once (the object links are not counted again)
+    code, out = _status_cli("--json", "--runtime-dir", str(tmp_path))
+    assert code == 0 and sorted(d["object_name"] for d in json.loads(out)) == [
+        "cup", "mug", "mug"]
+
+
+def test_status_of_an_object_reads_the_old_layout_and_names_what_is_missing(
+        tmp_path: Path) -> None:
+    old = snapshot(session_dir="/old/mug/uniform-seed0", completed=5)
+    status_path(tmp_path, "mug").write_text(old.to_json())  # one plain file per object
+    code, out = _status_cli("--object", "mug", "--json", "--runtime-dir", str(tmp_path))
+    assert code == 0 and [d["completed"] for d in json.loads(out)] == [5]
+    code, out = _status_cli("--object", "cup", "--runtime-dir", str(tmp_path))
+    assert code == 1 and "no status for object 'cup'" in out and str(tmp_path) in out
+    status_path(tmp_path, "mug").write_text("{not json")
+    code, out = _status_cli("--object", "mug", "--runtime-dir", str(tmp_path))
+    assert code == 1 and "cannot read" in out and "mug.status.json" in out
+    assert "Traceback" not in out
+
+
+def test_run_refuses_more_poses_than_max_poses_before_touching_anything(
+        tmp_path: Path) -> None:
+    """Issue 19.6: ``--poses`` is bounded by daemon.schedule.MAX_POSES (exit 2, named)."""
+    from daemon import cli_capture
+    from daemon.schedule import MAX_POSES
+
+    assert cli_capture.MAX_POSES == MAX_POSES  # the CLI's copy of the bound
+    from click.testing import CliRunner
+
+    from daemon.cli import main
+
+    out = tmp_path / "out"
+    for args in (["--poses", str(MAX_POSES + 1)], ["--poses", "1000000000"]):
+        res = CliRunner().invoke(main, ["run", "--sim", "--object", "bunny", *args,
+                                        "--out", str(out), "--runtime-dir", str(tmp_path)])
+        assert res.exit_code == 2, res.output
+        assert "--poses" in res.output and "1<=x<=1000000" in res.output
+    res = CliRunner().invoke(main, ["run", "--sim", "--object", "bunny", "--out", str(out),
+                                    "--runtime-dir", str(tmp_path)],
+                             env={"NBV_CAPTURE_POSES": str(MAX_POSES + 1)})
+    assert res.exit_code == 2 and "1<=x<=1000000" in res.output
+    assert not out.exists()
+    help_text = CliRunner().invoke(main, ["run", "--help"]).output
+    assert "1<=x<=1000000" in help_text
