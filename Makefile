@@ -3,6 +3,10 @@
 VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.bootstrapped
+KERNELS := $(VENV)/.kernels
+# what trainer/topology/warmup.py fingerprints (KERNEL_MODULES), and the warm-up itself
+KERNEL_SRC := $(addprefix trainer/topology/,edges.py engine.py gf2.py grid.py union_find.py \
+    views.py warmup.py)
 DEMO_OUT ?= demo-out
 
 .PHONY: all test lint typecheck pytest demo bench clean venv
@@ -13,7 +17,17 @@ $(STAMP): pyproject.toml scripts/bootstrap.sh
 	VENV=$(VENV) ./scripts/bootstrap.sh
 	touch $@
 
-venv: $(STAMP)
+# A kernel source changed: compile again (the warm-up drops the stale cached kernels).
+# The bootstrap ends with the warm-up, so when it ran after the last change (a fresh
+# clone, a new venv) there is nothing to redo.
+$(KERNELS): $(STAMP) $(KERNEL_SRC)
+	@if [ -n "$$(find $(KERNEL_SRC) -newer $(STAMP))" ]; then \
+	  echo "$(BIN)/python -m trainer.topology.warmup"; \
+	  $(BIN)/python -m trainer.topology.warmup; \
+	fi
+	@touch $@
+
+venv: $(KERNELS)
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
@@ -21,15 +35,15 @@ lint: $(STAMP)
 typecheck: $(STAMP)
 	$(BIN)/mypy
 
-pytest: $(STAMP)
+pytest: $(KERNELS)
 	$(BIN)/pytest -q
 
 test: lint typecheck pytest
 
-demo: $(STAMP)
+demo: $(KERNELS)
 	PATH=$(abspath $(BIN)):$$PATH DEMO_OUT=$(DEMO_OUT) ./scripts/demo.sh
 
-bench: $(STAMP)
+bench: $(KERNELS)
 	for b in bench/*_bench.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done
 
 clean:

@@ -12,8 +12,7 @@ from pathlib import Path
 
 import click
 
-from trainer.explore.loop import ExploreConfig
-from trainer.explore.policies import POLICY_NAMES
+from trainer.explore.config import POLICY_NAMES, ExploreConfig
 
 _DEFAULTS = ExploreConfig(out=Path(), rig_url="unix:///x", policy="random")
 

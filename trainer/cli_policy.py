@@ -12,7 +12,6 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 import click
-import numpy as np
 
 from trainer.cli_errors import FiniteFloat, user_errors
 
@@ -282,6 +281,8 @@ def predict_cmd(*, model: Path, cloud: Path | None, yaw_ticks: float | None,
       nbv-train predict --model model.pt --cloud view.ply --yaw 2048 --pitch 1800
       nbv-train predict --model model.pt --recording recordings/mug/SESSION --capture 12
     """
+    import numpy as np
+
     from trainer.cloudio import read_cloud
     from trainer.policy.predict import NbvPredictor, read_capture
 

@@ -10,7 +10,6 @@ from pathlib import Path
 from typing import Any
 
 import click
-import numpy as np
 
 from trainer.cli_errors import FiniteFloat, user_errors
 from trainer.cli_tur import view_store_config, view_store_options
@@ -70,19 +69,21 @@ def betti_command(
     CLOUD is a .ply, .pcd or .npy (N x 3, metres) file, evaluated exactly as given.
     """
     from trainer.cloudio import read_cloud
-    from trainer.hashtable.tasks import warm_up
     from trainer.topology import compute_betti, topological_value
+    from trainer.topology.warmup import warm_up
 
     with user_errors():
         pts = read_cloud(cloud)
     n_read = int(pts.shape[0]) if pts.ndim >= 1 else 0
     with user_errors(f"{cloud}: "):
         if voxel_m is not None:
+            import numpy as np
+
             from trainer.topology.edges import as_points
             from trainer.tur.union import voxel_filter
 
             pts = np.asarray(voxel_filter(as_points(pts), voxel_m), dtype=np.float64)
-        warm_up()  # load the compiled kernels first: the time below is the evaluation's
+        warm_up(("betti",))  # load the compiled kernels first: the time below is the evaluation's
         t0 = time.perf_counter()
         b = compute_betti(pts, radii)
         dt = time.perf_counter() - t0

@@ -28,8 +28,8 @@ from numpy.typing import NDArray
 
 from trainer.actions import ActionGrid
 from trainer.errors import ConfigError
+from trainer.explore.config import POLICY_NAMES  # noqa: F401  (re-exported)
 
-POLICY_NAMES = ("model", "random", "new-surface", "fixed")
 _FACING_COS = math.cos(math.radians(60.0))
 
 

@@ -27,6 +27,7 @@ from trainer.topology.views import (
     union_betti,
     view_betti,
 )
+from trainer.topology.warmup import warm_up as warm_up_parts
 
 _CACHE_OBJECTS = 2
 _views_cache: OrderedDict[tuple[str, str, str], ObjectViewsLike] = OrderedDict()
@@ -188,6 +189,7 @@ def compute_task(task: PairTask) -> TaskResult:
 
 
 def warm_up() -> None:
-    """Compile (or load from the cache) the engine's kernels once in this process."""
-    rng = np.random.default_rng(0)
-    compute_betti(rng.uniform(0.0, 0.005, (64, 3)))
+    """Compile (or load from the cache) the kernels a worker calls once in this process:
+    :func:`compute_betti` (views that do not fit the shared grid) and the unions of
+    prepared views (:func:`pair_betti`)."""
+    warm_up_parts(("betti", "views"))
