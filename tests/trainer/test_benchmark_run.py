@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import trainer.benchmark.run as bench_run
 from trainer.actions import ActionGrid
 from trainer.benchmark.data import BenchObject, view_features
 from trainer.benchmark.features import action_directions
@@ -71,11 +72,17 @@ def _cfg(out: Path) -> BenchConfig:
                        n_boot=50, episodes_per_object=1, k_views=2, auc_views=2, progress=False)
 
 
+SMALL_CANDIDATES = (bench_run.Candidate("small", "view_only", max_iter=20),
+                    bench_run.Candidate("small_pose", "pose", max_iter=20))
+
+
 @pytest.fixture(scope="module")
 def run_dir(objects: dict[str, BenchObject], tmp_path_factory: pytest.TempPathFactory
             ) -> tuple[Path, BenchResult]:
     out = tmp_path_factory.mktemp("bench")
-    return out, run_on_objects(objects, _cfg(out))
+    with pytest.MonkeyPatch.context() as mp:  # two small candidates: the protocol, not quality
+        mp.setattr(bench_run, "CANDIDATES", SMALL_CANDIDATES)
+        return out, run_on_objects(objects, _cfg(out))
 
 
 def test_protocol_keeps_test_families_out_of_training(run_dir: tuple[Path, BenchResult]
@@ -153,10 +160,7 @@ def test_a_rewritten_paper_checkpoint_is_refused(run_dir: tuple[Path, BenchResul
 def test_a_cross_validation_only_run_leaves_no_earlier_test_figures(
         objects: dict[str, BenchObject], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    import trainer.benchmark.run as bench_run
-
-    monkeypatch.setattr(bench_run, "CANDIDATES",
-                        (bench_run.Candidate("small", "view_only", max_iter=10),))
+    monkeypatch.setattr(bench_run, "CANDIDATES", SMALL_CANDIDATES)
     cfg = _cfg(tmp_path)
     cfg.out_dir.mkdir(parents=True)
     for name in ("coverage.png", "score_per_family.png", "choices.png"):  # an earlier run's
