@@ -12,6 +12,11 @@ Resume
     read up to its last complete capture) and every such unfinished segment is rebuilt
     in place from its complete captures (:func:`repair_segments`; the original is kept as
     ``segment-NNNNN.mcap.torn``), so that the finished session passes ``nbv-rec verify``.
+    A segment with other damage (a chunk that fails its CRC in a segment that was closed
+    normally: the bytes changed after they were written) is left as it is, as
+    recordings/FORMAT.md says: only a crash's torn end is repaired in place. Its damaged
+    captures are not complete, so they are captured again, in a new segment; ``nbv-rec
+    verify`` keeps reporting the damaged file, which only a person should replace.
     An index is *complete* once it is recorded, whether OK or FAILED. The loop visits, in
     increasing order, every index of ``0..planned-1`` that is not complete, at the pose
     ``schedule.pose(index)``. Because the schedule is a pure function of (seed, index),
@@ -234,9 +239,12 @@ def _needs_repair(seg: SegmentReport) -> bool:
     """A segment whose writer died: no footer or torn at the end, nothing else wrong."""
     kinds = {d.kind for d in seg.damage}
     if kinds - _REPAIRABLE:
-        log.warning("event=damaged_segment path=%s damage=%r (not a torn end: left as it is; "
-                    "`nbv-rec verify` shows it)", seg.path,
-                    "; ".join(d.describe() for d in seg.damage))
+        lost = ",".join(i.label() for i in seg.incomplete)
+        log.warning("event=damaged_segment path=%s damage=%r lost_indices=%s (not a crash's "
+                    "torn end: the file is left as it is and `nbv-rec verify` keeps reporting "
+                    "it; its damaged captures are captured again in a new segment; "
+                    "`nbv-rec recover` writes a copy without them)", seg.path,
+                    "; ".join(d.describe() for d in seg.damage), lost or "-")
         return False
     return bool(kinds) or not seg.finalized
 

@@ -505,3 +505,75 @@ def test_status_file_is_json_with_coverage(tmp_path: Path) -> None:
     # stratified: the first 200 goals hit every bucket; read-back offsets of a few ticks
     # may move a pose next to a bucket edge into the neighbour
     assert sum(1 for c in data["bucket_counts"] if c > 0) >= 190
+
+
+# ------------------------------------------------------------------ damaged segments
+def test_a_crc_failure_in_a_finished_segment_is_recaptured_once_and_left_alone(
+        tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    """recordings/FORMAT.md: resume repairs in place only a segment whose writer died; a
+    segment closed normally whose chunk fails its CRC later is left as it is (no
+    ``.torn``, not rewritten) for ``nbv-rec verify`` to show, and the damaged capture is
+    captured again, once, in a new segment."""
+    from mcap.reader import make_reader
+
+    from daemon.session import default_writer_factory
+    from recordings.mcapio import DropCause
+    from recordings.reader import open_session
+    from recordings.verify import verify
+
+    def run() -> CaptureSession:
+        cfg = SessionConfig(object_name="cube", out_dir=tmp_path / "out", poses=6, seed=3,
+                            captures_per_segment=3, status_interval_s=0.0, fsync=False)
+        rig, _ = make_rig(FakeBus())
+        session = CaptureSession(cfg, rig, RigGeometry(), run_dir=tmp_path / "run",
+                                 writer_factory=default_writer_factory)
+        session.run()
+        return session
+
+    first = run()
+    d = first.cfg.session_dir
+    seg = d / "segment-00000.mcap"
+    stamp = {c.index: c.stamp_ns for c in open_session(d).captures()}
+    with seg.open("rb") as fh:
+        summary = make_reader(fh).get_summary()
+    assert summary is not None
+    [chunk] = [ci for ci in summary.chunk_indexes if ci.message_start_time == stamp[1]]
+    original = seg.read_bytes()
+    middle = chunk.chunk_start_offset + chunk.chunk_length - chunk.compressed_size // 2
+    for offset in range(middle, middle + 64):  # a flip zstd still decompresses (most do)
+        data = bytearray(original)
+        data[offset] ^= 0x01
+        seg.write_bytes(bytes(data))
+        causes = [i.cause for s in open_session(d).report.segments for i in s.incomplete]
+        if causes == [DropCause.CRC]:
+            break
+    else:
+        pytest.fail("no single-byte flip in the chunk gave a CRC failure")
+    damaged = seg.read_bytes()
+    before = verify(d)
+    assert "missing capture indices: 1" in before.problems
+
+    with caplog.at_level("WARNING", logger="daemon.session"):
+        resumed = run()
+    assert "event=damaged_segment" in caplog.text and "lost_indices=1?" in caplog.text
+    assert seg.read_bytes() == damaged  # not rewritten
+    assert sorted(p.name for p in d.iterdir()) == [
+        "segment-00000.mcap", "segment-00001.mcap", "segment-00002.mcap"]  # no .torn
+    reread = open_session(d)
+    caps = list(reread.captures(dedupe=False))
+    assert sorted(c.index for c in caps) == list(range(6))  # each index exactly once
+    assert [(s.path.name, s.captures) for s in reread.report.segments] == [
+        ("segment-00000.mcap", 2), ("segment-00001.mcap", 3), ("segment-00002.mcap", 1)]
+    assert [c.index for c in caps][-1] == 1  # the new segment holds the capture taken again
+    pose = resumed.schedule.pose(1)
+    assert (caps[-1].goal_yaw_ticks, caps[-1].goal_pitch_ticks) == (pose.yaw_ticks,
+                                                                    pose.pitch_ticks)
+    res = verify(d)
+    # the honest report of the damaged file, and nothing else: nothing missing, no duplicate
+    assert res.problems and all(str(seg) in p for p in res.problems), res.problems
+    assert any("incomplete capture 1?" in p and "CRC" in p for p in res.problems)
+    assert not any("missing" in p or "recorded 2 times" in p for p in res.problems)
+    # a further resume finds the session complete: nothing is captured a second time
+    third = run()
+    assert third.snapshot.state is DaemonState.DONE
+    assert len(list(d.glob("segment-*.mcap"))) == 3 and seg.read_bytes() == damaged
