@@ -62,7 +62,6 @@ import functools
 import itertools
 import logging
 import os
-import shutil
 import signal
 import sys
 import time
@@ -250,49 +249,22 @@ def _needs_repair(seg: SegmentReport) -> bool:
 
 
 def repair_segments(paths: tuple[Path, ...], *, compression: str = "zstd") -> int:
-    """Rebuild each unfinished segment in place from its complete captures.
-
-    The recovered copy is written next to it (``.recovering``), the original is kept as
-    ``segment-NNNNN.mcap.torn`` (a hard link; no reader looks at it), then the copy
-    atomically replaces the segment. A crash at any point leaves either the original or
-    the recovered file under the segment's name. Returns the number of captures saved.
-    """
-    from recordings.recover import recover_file
+    """Rebuild each unfinished segment in place from its complete captures
+    (:func:`recordings.recover.repair_in_place`: the original is kept as
+    ``segment-NNNNN.mcap.torn``) and log what was saved and lost. Returns the number of
+    captures saved."""
+    from recordings.recover import repair_in_place
 
     saved = 0
     for path in paths:
-        tmp = path.with_name(path.name + ".recovering")
-        tmp.unlink(missing_ok=True)  # left over from a crash during an earlier repair
-        res = recover_file(path, tmp, compression=compression, fsync=True)
-        keep = path.with_name(path.name + ".torn")
-        n = 1
-        while keep.exists():
-            keep = path.with_name(f"{path.name}.torn{n}")
-            n += 1
-        try:
-            os.link(path, keep)
-        except OSError:
-            shutil.copy2(path, keep)
-        tmp.replace(path)
-        _fsync_dir(path.parent)
+        rep = repair_in_place(path, compression=compression, fsync=True)
+        res = rep.recovered
         saved += res.saved
         lost = ",".join("?" if i.index is None else str(i.index) for i in res.lost)
         log.warning("event=segment_repaired path=%s saved=%d lost=%d lost_indices=%s "
-                    "original=%s", path, res.saved, res.lost_count, lost or "-", keep.name)
+                    "original=%s", path, res.saved, res.lost_count, lost or "-",
+                    rep.original.name)
     return saved
-
-
-def _fsync_dir(directory: Path) -> None:
-    try:
-        fd = os.open(directory, os.O_RDONLY | os.O_DIRECTORY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
 
 
 # ``extra`` keys of the object on the simulated rig that a resumed run must keep

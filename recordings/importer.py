@@ -37,7 +37,6 @@ import fcntl
 import logging
 import os
 import re
-import shutil
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -288,24 +287,13 @@ def _capture(index: int, object_name: str, pose: PoseFile,
 def _repair(paths: list[Path]) -> None:
     """Rebuild segments an interrupted import left without a footer from their complete
     captures (the original is kept as ``.torn``), so the finished session verifies."""
-    from recordings.recover import recover_file
+    from recordings.recover import repair_in_place
 
     for path in paths:
-        tmp = path.with_name(path.name + ".recovering")
-        tmp.unlink(missing_ok=True)
-        res = recover_file(path, tmp)
-        keep = path.with_name(path.name + ".torn")
-        n = 1
-        while keep.exists():
-            keep = path.with_name(f"{path.name}.torn{n}")
-            n += 1
-        try:
-            os.link(path, keep)
-        except OSError:
-            shutil.copy2(path, keep)
-        tmp.replace(path)
+        rep = repair_in_place(path)
         log.warning("rebuilt unfinished segment %s (%d captures saved, %s); the original "
-                    "is %s", path, res.saved, res.describe_dropped(), keep.name)
+                    "is %s", path, rep.recovered.saved, rep.recovered.describe_dropped(),
+                    rep.original.name)
 
 
 @dataclass(frozen=True)

@@ -9,6 +9,9 @@ failed is never written: fresh CRCs on the copy would launder the damage.
 
 from __future__ import annotations
 
+import contextlib
+import os
+import shutil
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,7 +19,7 @@ from pathlib import Path
 from recordings.errors import FormatError, WriterError
 from recordings.mcapio import Damage, DropCause, IncompleteCapture, SegmentScan
 from recordings.metadata import META_RECOVERED, seal
-from recordings.segment import SegmentFile
+from recordings.segment import SegmentFile, fsync_dir
 
 
 @dataclass(frozen=True)
@@ -112,3 +115,41 @@ def recover_file(source: Path, output: Path, *, compression: str = "zstd",
     }))
     out.finish()
     return RecoverResult(source, output, saved, lost, damage)
+
+
+@dataclass(frozen=True)
+class RepairResult:
+    """A segment rebuilt in place: what the recovery saved and where the original went."""
+
+    recovered: RecoverResult
+    original: Path  # the damaged file, kept as ``segment-NNNNN.mcap.torn[N]``
+
+
+def repair_in_place(path: Path, *, compression: str = "zstd", fsync: bool = True
+                    ) -> RepairResult:
+    """Rebuild the segment ``path`` from its complete captures, under its own name.
+
+    The recovered copy is written next to it (``.recovering``, replacing one a crash
+    left), the original is kept as ``segment-NNNNN.mcap.torn`` (a hard link, or a copy
+    where links fail; ``.torn1``, ``.torn2``... when taken), then the copy atomically
+    replaces the segment. A crash at any point leaves either the original or the
+    recovered file under the segment's name (FORMAT.md, "Durability, crashes and
+    resume")."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".recovering")
+    tmp.unlink(missing_ok=True)  # left over from a crash during an earlier repair
+    res = recover_file(path, tmp, compression=compression, fsync=fsync)
+    keep = path.with_name(path.name + ".torn")
+    n = 1
+    while keep.exists():
+        keep = path.with_name(f"{path.name}.torn{n}")
+        n += 1
+    try:
+        os.link(path, keep)
+    except OSError:
+        shutil.copy2(path, keep)
+    tmp.replace(path)
+    if fsync:
+        with contextlib.suppress(OSError):
+            fsync_dir(path.parent)
+    return RepairResult(res, keep)

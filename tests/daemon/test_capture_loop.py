@@ -544,8 +544,10 @@ def test_a_crc_failure_in_a_finished_segment_is_recaptured_once_and_left_alone(
         data = bytearray(original)
         data[offset] ^= 0x01
         seg.write_bytes(bytes(data))
-        causes = [i.cause for s in open_session(d).report.segments for i in s.incomplete]
-        if causes == [DropCause.CRC]:
+        lost = [i for s in open_session(d).report.segments for i in s.incomplete]
+        # a CRC failure whose chunk still names its capture (the flip may also hit the
+        # bytes that say which capture it is: then the index is unknown, "?")
+        if [(i.cause, i.label()) for i in lost] == [(DropCause.CRC, "1?")]:
             break
     else:
         pytest.fail("no single-byte flip in the chunk gave a CRC failure")
