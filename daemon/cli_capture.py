@@ -26,13 +26,13 @@ from typing import TYPE_CHECKING, Any
 
 import click
 
+from daemon.cli_errors import ConfigClickError, exit_codes
 from daemon.cli_object import (
     SEED_HELP,
     ObjectChoice,
     choose_object,
     object_source_options,
 )
-from daemon.errors import ConfigError, DaemonError
 from daemon.running import DEFAULT_SIM_SPEED, session_geometry
 from recordings.errors import RecordingError
 
@@ -46,18 +46,11 @@ __all__ = ["DEFAULT_SIM_SPEED", "register", "session_geometry"]
 
 log = logging.getLogger("daemon.capture")
 
-EXIT_CONFIG = 2
 EXIT_LOCKED = 75
 #: daemon.schedule.MAX_POSES (a test keeps them equal): the bound of --poses. Not imported
 #: from there: that would load numpy into every ``nbv-capture`` start-up, ``--help`` too;
 #: the session checks the count again with ``check_pose_count``.
 MAX_POSES = 1_000_000
-
-
-class ConfigClickError(click.ClickException):
-    """A configuration problem (exit code 2: restarting will not help)."""
-
-    exit_code = EXIT_CONFIG
 
 
 def register(group: click.Group) -> None:
@@ -245,7 +238,7 @@ def run_cmd(  # noqa: PLR0917 - one parameter per click option
     _configure_journal_logging()
     out = out_dir if out_dir is not None else _default_out()
     speed = sim_speed if sim_speed is not None else DEFAULT_SIM_SPEED
-    try:
+    with exit_codes():
         result_code = _run(
             choice=choice, poses=poses, seed=seed, out=out,
             motor_config=motor_config, camera_config=camera_config, sim=sim, sim_speed=speed,
@@ -255,36 +248,7 @@ def run_cmd(  # noqa: PLR0917 - one parameter per click option
             camera_serial=camera_serial, runtime_dir=runtime_dir, lock_dir=lock_dir,
             progress=sys.stderr.isatty() if progress is None else progress, fsync=fsync,
             foxglove=foxglove)
-    except click.ClickException:
-        raise
-    except ConfigError as exc:
-        raise ConfigClickError(str(exc)) from exc
-    except (DaemonError, RecordingError) as exc:
-        if _device_absent(exc):
-            raise ConfigClickError(str(exc)) from exc
-        raise click.ClickException(str(exc)) from exc
-    except OSError as exc:  # e.g. a read-only session directory met by the resume repair
-        where = f" ({exc.filename})" if exc.filename else ""
-        raise click.ClickException(f"file system error{where}: {exc.strerror or exc}") \
-            from exc
     sys.exit(result_code)
-
-
-def _device_absent(exc: BaseException) -> bool:
-    """Whether ``exc`` (or what it wraps) says a device is not there at all: the serial
-    port does not exist or no camera is found. A configuration-class failure (exit 2):
-    a supervisor restarting the daemon would fail the same way forever."""
-    from daemon.camera.errors import CameraNotFoundError
-    from daemon.motors.errors import SerialPortNotFoundError
-
-    seen: set[int] = set()
-    cur: BaseException | None = exc
-    while cur is not None and id(cur) not in seen:
-        if isinstance(cur, (CameraNotFoundError, SerialPortNotFoundError)):
-            return True
-        seen.add(id(cur))
-        cur = cur.__cause__ if cur.__cause__ is not None else cur.__context__
-    return False
 
 
 def _run(*, choice: ObjectChoice, poses: int, seed: int | None, out: Path,
@@ -454,7 +418,6 @@ def _snapshot_from_disk(session_dir: Path) -> StatusSnapshot:
     from daemon.schedule import PoseSpace
     from daemon.session import first_missing, scan_session
     from daemon.status import DaemonState, StatusSnapshot
-    from recordings.errors import RecordingError
 
     try:
         from recordings.reader import open_session

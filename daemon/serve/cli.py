@@ -18,17 +18,15 @@ from typing import TYPE_CHECKING
 import click
 
 from daemon.cli_capture import foxglove_option
+from daemon.cli_errors import exit_codes
 from daemon.cli_object import SEED_HELP, choose_object, object_source_options
-from daemon.errors import ConfigError, DaemonError
 from daemon.running import DEFAULT_SIM_SPEED
-from recordings.errors import RecordingError
 
 if TYPE_CHECKING:
     from daemon.live import LiveAddress
 
 log = logging.getLogger("daemon.serve")
 
-EXIT_CONFIG = 2
 EXIT_LOCKED = 75
 _TCP_RE = re.compile(r"^tcp://(?P<host>\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9.-]+):(?P<port>\d{1,5})$")
 
@@ -65,10 +63,6 @@ def read_token(path: Path) -> bytes:
         raise click.BadParameter(f"{path} is readable by others (mode {mode & 0o777:o}); "
                                  "chmod 600 it", param_hint="--token-file")
     return token
-
-
-class _ConfigClickError(click.ClickException):
-    exit_code = EXIT_CONFIG
 
 
 @click.command("serve")
@@ -169,7 +163,7 @@ def serve_cmd(  # noqa: PLR0917 - one parameter per click option
                                "by its file mode and group)")
     _configure_journal_logging()
     out = out_dir if out_dir is not None else _default_out()
-    try:
+    with exit_codes():
         code = _serve(choice=choice, seed=seed, out=out, socket_path=socket_path,
                       socket_group=socket_group, tcp=tcp, token=token,
                       motor_config=motor_config, camera_config=camera_config, sim=sim,
@@ -178,18 +172,6 @@ def serve_cmd(  # noqa: PLR0917 - one parameter per click option
                       captures_per_segment=captures_per_segment,
                       idle_timeout_s=idle_timeout_s, port=port, camera_serial=camera_serial,
                       lock_dir=lock_dir, fsync=fsync, foxglove=foxglove)
-    except click.ClickException:
-        raise
-    except ConfigError as exc:
-        raise _ConfigClickError(str(exc)) from exc
-    except (DaemonError, RecordingError) as exc:
-        from daemon.cli_capture import _device_absent
-
-        if _device_absent(exc):
-            raise _ConfigClickError(str(exc)) from exc
-        raise click.ClickException(str(exc)) from exc
-    except OSError as exc:
-        raise click.ClickException(f"file system error: {exc}") from exc
     sys.exit(code)
 
 

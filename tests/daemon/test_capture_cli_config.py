@@ -9,7 +9,8 @@ from pathlib import Path
 
 from daemon.camera.config import load_camera_config
 from daemon.camera.errors import CameraNotFoundError
-from daemon.cli_capture import _device_absent, session_geometry
+from daemon.cli_capture import session_geometry
+from daemon.cli_errors import device_absent
 from daemon.motors.config import load_rig_config
 from daemon.motors.errors import MotorCommError, SerialPortNotFoundError
 from daemon.rig import RigError
@@ -29,11 +30,11 @@ def _wrapped(inner: BaseException) -> RigError:
 
 
 def test_absent_devices_are_configuration_failures() -> None:
-    assert _device_absent(_wrapped(CameraNotFoundError([])))
-    assert _device_absent(_wrapped(SerialPortNotFoundError("gone", port="/dev/x")))
-    assert _device_absent(CameraNotFoundError(["123"], wanted="456"))
-    assert not _device_absent(_wrapped(MotorCommError("no reply from ID 1")))
-    assert not _device_absent(RigError("camera delivers no frame"))
+    assert device_absent(_wrapped(CameraNotFoundError([])))
+    assert device_absent(_wrapped(SerialPortNotFoundError("gone", port="/dev/x")))
+    assert device_absent(CameraNotFoundError(["123"], wanted="456"))
+    assert not device_absent(_wrapped(MotorCommError("no reply from ID 1")))
+    assert not device_absent(RigError("camera delivers no frame"))
 
 
 def test_missing_serial_port_exits_2_with_its_name(tmp_path: Path) -> None:
