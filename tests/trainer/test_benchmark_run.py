@@ -26,7 +26,7 @@ from trainer.benchmark.run import (
     evaluate_bundle,
     run_on_objects,
 )
-from trainer.errors import DataError
+from trainer.errors import ConfigError, DataError
 from trainer.policy.checkpoint import Checkpoint
 from trainer.tables import ObjectTable
 
@@ -170,3 +170,27 @@ def test_a_cross_validation_only_run_leaves_no_earlier_test_figures(
     text = (cfg.out_dir / "report.md").read_text()
     assert "Cross-validation only" in text and "Test families: single next view" not in text
     assert not list(cfg.out_dir.glob("*.png"))
+
+
+def test_an_ensemble_averages_its_members_standardised_scores(
+        objects: dict[str, BenchObject]) -> None:
+    from trainer.benchmark.methods import EnsemblePolicy
+    from trainer.policy.dataset import build_states
+
+    names = sorted(objects)
+    states = build_states({n: objects[n].table for n in names}, 0.15, objects=names)
+    a = FeaturePolicy(GRID, "view_only", max_iter=10)
+    b = FeaturePolicy(GRID, "view_only", target="centred", max_iter=10, seed=1)
+    ens = EnsemblePolicy((a, b)).fit(states, objects)
+    got = ens.scores(states, objects)
+
+    def z(s: np.ndarray) -> np.ndarray:
+        return (s - s.mean(axis=1, keepdims=True)) / s.std(axis=1, keepdims=True)
+
+    want = (z(a.scores(states, objects)) + z(b.scores(states, objects))) / 2
+    np.testing.assert_allclose(got, want, atol=1e-9)
+    # the same member twice ranks exactly as the member alone
+    twice = EnsemblePolicy((a, a)).scores(states, objects)
+    assert (np.argmax(twice, axis=1) == np.argmax(a.scores(states, objects), axis=1)).all()
+    with pytest.raises(ConfigError, match=">= 2 members"):
+        EnsemblePolicy((a,))

@@ -32,7 +32,7 @@ from trainer.benchmark.episodes import (
     run_episodes,
 )
 from trainer.benchmark.features import action_directions, cloud_features, directional_features
-from trainer.benchmark.methods import BestFixedMethod, FeaturePolicy, LookupMethod, StateObservation
+from trainer.benchmark.methods import BestFixedMethod, LookupMethod, Policy, StateObservation
 from trainer.benchmark.paper import PaperNetwork
 from trainer.errors import DataError
 from trainer.policy.geometry import angle_matrix_deg
@@ -77,7 +77,7 @@ class FarthestChooser:
 class FeaturePolicyChooser:
     privileged = False
 
-    def __init__(self, name: str, policy: FeaturePolicy, objects: Mapping[str, BenchObject],
+    def __init__(self, name: str, policy: Policy, objects: Mapping[str, BenchObject],
                  grid: ActionGrid) -> None:
         self.name = name
         self.policy = policy
@@ -128,7 +128,7 @@ def episode_objects(objects: Mapping[str, BenchObject], names: Sequence[str], gr
 
 def run_test_episodes(
     objects: Mapping[str, BenchObject], names: Sequence[str], grid: ActionGrid,
-    cfg: BenchConfig, *, policy: FeaturePolicy, paper: PaperNetwork, lookup: LookupMethod,
+    cfg: BenchConfig, *, policy: Policy, paper: PaperNetwork, lookup: LookupMethod,
     best_fixed: BestFixedMethod, radii_m: tuple[float, ...],
 ) -> EpisodeResults:
     from trainer.benchmark.run import BEST_FIXED, DEFAULT, LOOKUP, NEW_SURFACE, PAPER

@@ -267,7 +267,60 @@ class FeaturePolicy:
         return self.score_observations(state_observations(states, objects))
 
 
-def describe(policy: FeaturePolicy) -> str:
+def _standardise_rows(s: NDArray[np.float64]) -> NDArray[np.float64]:
+    mu = s.mean(axis=1, keepdims=True)
+    sd = s.std(axis=1, keepdims=True)
+    return np.asarray((s - mu) / np.where(sd > 1e-12, sd, 1.0))
+
+
+@dataclass
+class EnsemblePolicy:
+    """Feature policies fitted on the same states; a state's scores are the mean of the
+    members' scores standardised within the state (only each member's ranking of the
+    candidates counts, whatever its target's scale)."""
+
+    members: tuple[FeaturePolicy, ...]
+    privileged: bool = False
+
+    def __post_init__(self) -> None:
+        if len(self.members) < 2:
+            raise ConfigError(f"an ensemble needs >= 2 members, got {len(self.members)}")
+        if len({m.grid for m in self.members}) != 1:
+            raise ConfigError("the ensemble's members are on different grids")
+
+    @property
+    def grid(self) -> ActionGrid:
+        return self.members[0].grid
+
+    @property
+    def pose(self) -> PoseTable | None:
+        """The members' pose table (all were fitted on the same states)."""
+        return self.members[0].pose
+
+    @property
+    def name(self) -> str:
+        return "policy (ensemble of " + ", ".join(m.name for m in self.members) + ")"
+
+    def fit(self, states: StateSet, objects: Mapping[str, BenchObject]) -> EnsemblePolicy:
+        for m in self.members:
+            m.fit(states, objects)
+        return self
+
+    def score_observations(self, obs: list[StateObservation]) -> NDArray[np.float64]:
+        parts = [_standardise_rows(m.score_observations(obs)) for m in self.members]
+        return np.asarray(np.mean(parts, axis=0))
+
+    def scores(self, states: StateSet, objects: Mapping[str, BenchObject]) -> NDArray[np.float64]:
+        return self.score_observations(state_observations(states, objects))
+
+
+Policy = FeaturePolicy | EnsemblePolicy
+
+
+def describe(policy: Policy) -> str:
+    if isinstance(policy, EnsemblePolicy):
+        return ("mean of the standardised scores of: "
+                + "; ".join(describe(m) for m in policy.members))
     kind = "residual on the lookup prior, " if policy.residual else ""
     if policy.weighting != "none":
         kind += f"{policy.weighting}-weighted states, "

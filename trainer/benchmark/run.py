@@ -28,9 +28,11 @@ from trainer.actions import ActionGrid
 from trainer.benchmark.data import BenchObject, load_objects
 from trainer.benchmark.methods import (
     BestFixedMethod,
+    EnsemblePolicy,
     FeaturePolicy,
     FeatureSet,
     LookupMethod,
+    Policy,
     Target,
     Weighting,
     describe,
@@ -65,8 +67,14 @@ class Candidate:
     max_iter: int = 300
     max_leaf_nodes: int = 31
     learning_rate: float = 0.05
+    members: tuple[Candidate, ...] = ()  # non-empty: an ensemble of these (the rest unused)
 
-    def policy(self, grid: ActionGrid, seed: int) -> FeaturePolicy:
+    def policy(self, grid: ActionGrid, seed: int) -> Policy:
+        if self.members:
+            return EnsemblePolicy(tuple(m.single(grid, seed) for m in self.members))
+        return self.single(grid, seed)
+
+    def single(self, grid: ActionGrid, seed: int) -> FeaturePolicy:
         return FeaturePolicy(grid, self.feature_set, residual=self.residual,
                              weighting=self.weighting, target=self.target,
                              max_iter=self.max_iter,
@@ -83,6 +91,9 @@ CANDIDATES: tuple[Candidate, ...] = (
     Candidate("view_only_spread", "view_only", weighting="spread"),
     Candidate("view_only_centred", "view_only", target="centred", max_iter=600),
     Candidate("view_centred", "view", target="centred", max_iter=600),
+    Candidate("view_only_ensemble", "view_only", members=(
+        Candidate("view_only_spread", "view_only", weighting="spread"),
+        Candidate("view_only_centred", "view_only", target="centred", max_iter=600))),
 )
 
 
@@ -286,7 +297,7 @@ class ModelBundle:
     """Everything fitted on the development families that a test evaluates: the default
     policy, the pose baselines and the paper network (its checkpoint beside the bundle)."""
 
-    policy: FeaturePolicy
+    policy: Policy
     lookup: LookupMethod
     best_fixed: BestFixedMethod
     paper_checkpoint: Path
