@@ -121,6 +121,18 @@ FOXGLOVE_HELP = ("Publish the captures live to Foxglove (clouds, joint states, T
                  "See docs/live-view.md.")
 
 
+def rig_config_options(f: Callable[..., Any]) -> Callable[..., Any]:
+    """The ``--config`` (motors) and ``--camera-config`` options of ``run`` and ``serve``."""
+    f = click.option("--camera-config", type=click.Path(exists=True, dir_okay=False,
+                     path_type=Path), default=None, envvar="NBV_CAPTURE_CAMERA_CONFIG",
+                     show_envvar=True, help="Camera TOML (default: the shipped "
+                     "firmware_config/camera/d415.toml).")(f)
+    return click.option("--config", "motor_config", type=click.Path(
+        exists=True, dir_okay=False, path_type=Path), default=None,
+        envvar="NBV_CAPTURE_MOTOR_CONFIG", show_envvar=True,
+        help="Motor rig TOML (default: the shipped firmware_config/motors/rig.toml).")(f)
+
+
 def foxglove_option(envvar: str) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
     """The ``--foxglove`` option of ``run`` and ``serve``."""
     return click.option("--foxglove", "foxglove", default=None, metavar="[HOST:]PORT",
@@ -164,12 +176,7 @@ def check_finite(value: float | None, option: str) -> None:
               default=None, envvar="NBV_CAPTURE_OUT", show_envvar=True,
               help="Recording root; the session goes to OUT/OBJECT/<schedule>-seed<S>. "
                    "Default: $STATE_DIRECTORY (systemd), else ./captures.")
-@click.option("--config", "motor_config", type=click.Path(exists=True, dir_okay=False,
-              path_type=Path), default=None, envvar="NBV_CAPTURE_MOTOR_CONFIG", show_envvar=True,
-              help="Motor rig TOML (default: the shipped firmware_config/motors/rig.toml).")
-@click.option("--camera-config", type=click.Path(exists=True, dir_okay=False, path_type=Path),
-              default=None, envvar="NBV_CAPTURE_CAMERA_CONFIG", show_envvar=True,
-              help="Camera TOML (default: the shipped firmware_config/camera/d415.toml).")
+@rig_config_options
 @click.option("--sim", is_flag=True, help="Use the emulated rig: the motor emulator in its "
               "own process on a pty (driven by dynamixel-sdk) and a simulated D415. Never "
               "a silent fallback: without --sim the real hardware is required.")

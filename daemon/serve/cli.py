@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING
 
 import click
 
-from daemon.cli_capture import foxglove_option
+from daemon.cli_capture import foxglove_option, rig_config_options
 from daemon.cli_errors import exit_codes
 from daemon.cli_object import SEED_HELP, choose_object, object_source_options
 from daemon.running import DEFAULT_SIM_SPEED
@@ -87,12 +87,7 @@ def read_token(path: Path) -> bytes:
 @click.option("--token-file", type=click.Path(exists=True, dir_okay=False, path_type=Path),
               default=None, help="File holding the token a TCP client sends in 'hello' "
                                  "(>= 16 bytes, mode 600).")
-@click.option("--config", "motor_config", type=click.Path(exists=True, dir_okay=False,
-              path_type=Path), default=None, envvar="NBV_CAPTURE_MOTOR_CONFIG", show_envvar=True,
-              help="Motor rig TOML (default: the shipped firmware_config/motors/rig.toml).")
-@click.option("--camera-config", type=click.Path(exists=True, dir_okay=False, path_type=Path),
-              default=None, envvar="NBV_CAPTURE_CAMERA_CONFIG", show_envvar=True,
-              help="Camera TOML (default: the shipped firmware_config/camera/d415.toml).")
+@rig_config_options
 @click.option("--sim", is_flag=True, help="The emulated rig (motor emulator on a pty, "
               "simulated D415); without it the real hardware is required.")
 @click.option("--sim-speed", type=click.FloatRange(min=0.01), default=None, metavar="X",
