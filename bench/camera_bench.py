@@ -23,7 +23,7 @@ from contextlib import contextmanager
 import numpy as np
 
 from daemon.camera.config import load_camera_config
-from daemon.camera.sim import SimCamera
+from daemon.sim.camera import SimCamera
 from daemon.sim.objects import catalogue
 from recordings.rig import RigGeometry
 

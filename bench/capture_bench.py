@@ -44,7 +44,7 @@ from daemon.session import (  # noqa: E402
     SessionConfig,
     default_writer_factory,
 )
-from daemon.simrig import SimRig  # noqa: E402
+from daemon.sim.rig import SimRig  # noqa: E402
 from recordings.types import Capture, SessionMeta  # noqa: E402
 
 OVERHEAD_TARGET_S = 0.030

@@ -273,7 +273,7 @@ def build(root: Path, *, poses: int, sim_speed: float = 200.0, motors: Any = Non
     from daemon.motors.config import load_rig_config
     from daemon.rig import Rig, geometry_from_motor_config
     from daemon.session import CaptureSession, SessionConfig, default_writer_factory
-    from daemon.simrig import SimRig
+    from daemon.sim.rig import SimRig
 
     mc = motors or load_rig_config()
     geometry = geometry_from_motor_config(mc)

@@ -2,7 +2,7 @@
 for the benchmarks (shared by ``hash_bench.py`` and ``betti_bench.py``).
 
 One view per bucket centre of an :class:`~trainer.actions.ActionGrid`
-(``grid.centre_ticks(a)``): :class:`daemon.camera.sim.SimCamera` with the camera config
+(``grid.centre_ticks(a)``): :class:`daemon.sim.camera.SimCamera` with the camera config
 (default: the shipped ``firmware_config/camera/d415.toml``, 1280 x 720, +-0.1 m crop)
 renders the object, adds the D415 noise model and runs the real librealsense filter
 chain, ``rs.pointcloud`` and crop; ``capture().points_m`` is the cropped camera-frame
@@ -150,7 +150,7 @@ def _source_digest() -> str:
     import daemon.camera.config
     import daemon.camera.driver
     import daemon.camera.processing
-    import daemon.camera.sim
+    import daemon.sim.camera
     import daemon.sim.d415_noise
     import daemon.sim.objects
     import daemon.sim.scene
@@ -162,7 +162,7 @@ def _source_digest() -> str:
 
     mods: list[Any] = [
         daemon.camera.config, daemon.camera.driver, daemon.camera.processing,
-        daemon.camera.sim, daemon.sim.d415_noise, daemon.sim.objects, daemon.sim.scene,
+        daemon.sim.camera, daemon.sim.d415_noise, daemon.sim.objects, daemon.sim.scene,
         daemon.sim.software_device, recordings.rig, trainer.actions, trainer.tur.transform,
         trainer.tur.union, sys.modules[__name__],
     ]
@@ -235,7 +235,7 @@ class _Pose:
 def render(cfg: SimViewsConfig, progress: bool = True) -> tuple[
         dict[int, NDArray[np.float32]], dict[int, int], str]:
     """Render, place and filter the views (no cache): (clouds, raw point counts, camera)."""
-    from daemon.camera.sim import SimCamera
+    from daemon.sim.camera import SimCamera
 
     cam_cfg = _camera(cfg)
     grid = cfg.grid

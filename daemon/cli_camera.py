@@ -127,7 +127,7 @@ def snapshot_cmd(  # noqa: PLR0917 - one parameter per click option
         pitch_t = _pose_ticks(pitch, rig.pitch.min_ticks, rig.pitch.max_ticks, "--pitch")
         config = load_camera_config(config_path)
         if sim:
-            from daemon.camera.sim import SimCamera
+            from daemon.sim.camera import SimCamera
 
             assert choice is not None
             mounted = mount_object(choice, config.crop_half_extent(rig.crop_half_extent_m))

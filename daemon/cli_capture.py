@@ -1,7 +1,7 @@
 """``nbv-capture`` subcommands: capture (``run``, ``status``).
 
 A thin click layer over :mod:`daemon.session` (the loop), :mod:`daemon.rig` (the
-devices), :mod:`daemon.simrig` (``--sim``), :mod:`daemon.lock`, :mod:`daemon.notify` and
+devices), :mod:`daemon.sim.rig` (``--sim``), :mod:`daemon.lock`, :mod:`daemon.notify` and
 :mod:`daemon.status`.
 
 Exit codes of ``run``: 0 the planned count is reached, or stopped by SIGTERM/SIGINT

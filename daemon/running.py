@@ -42,7 +42,7 @@ if TYPE_CHECKING:
     from daemon.rig import Rig
     from daemon.session import StopRequest
     from daemon.sim.mounting import MountedObject
-    from daemon.simrig import SimRig
+    from daemon.sim.rig import SimRig
     from recordings.rig import RigGeometry
 
 log = logging.getLogger("daemon.capture")
@@ -200,7 +200,7 @@ def running_rig(prepared: PreparedRig, *, lock_dir: Path,
             bus: MotorBus
             factory: Callable[[], DepthCamera]
             if opts.sim:
-                from daemon.simrig import SimRig
+                from daemon.sim.rig import SimRig
 
                 assert prepared.mounted is not None
                 sim_rig = SimRig(prepared.motor_cfg, prepared.camera_cfg, prepared.geometry,

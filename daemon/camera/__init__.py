@@ -4,9 +4,11 @@
   interface the capture daemon uses (connect / capture / close, context manager).
 * :class:`daemon.camera.realsense.RealSenseCamera` ``(config, rig, serial=None, *,
   playback_file=None)``: the D415 over ``rs.pipeline`` (or a recorded file).
-* :class:`daemon.camera.sim.SimCamera` ``(config, rig, object_name, pose_provider,
+* :class:`daemon.sim.camera.SimCamera` ``(config, rig, object_name, pose_provider,
   seed=0, *, mesh=None)``: renders a catalogue object (:mod:`daemon.sim.catalogue`), or
-  the given (mounted, :mod:`daemon.sim.mounting`) mesh, on the simulated rig.
+  the given (mounted, :mod:`daemon.sim.mounting`) mesh, on the simulated rig. It lives
+  with the emulated rig in :mod:`daemon.sim`, which builds on this package (never the
+  reverse).
 * :func:`daemon.camera.config.load_camera_config` ``(path=None)``: the typed settings
   (``firmware_config/camera/d415.toml``).
 

@@ -1,6 +1,6 @@
 """Typed camera errors, all under :class:`daemon.errors.CameraError`.
 
-The real (:mod:`daemon.camera.realsense`) and simulated (:mod:`daemon.camera.sim`)
+The real (:mod:`daemon.camera.realsense`) and simulated (:mod:`daemon.sim.camera`)
 cameras raise exactly these, with messages a person can act on.
 """
 

@@ -100,7 +100,7 @@ def test_snapshot_without_sim_uses_the_real_camera_never_a_fallback(tmp_path: Pa
 
 def test_snapshot_playback_runs_the_real_driver(tmp_path: Path) -> None:
     from daemon.camera.config import load_camera_config
-    from daemon.camera.sim import SimCamera
+    from daemon.sim.camera import SimCamera
     from daemon.sim.software_device import record_depth_file
 
     with SimCamera(load_camera_config(), RigGeometry(), "mug", lambda: (2048, 2400)) as cam:

@@ -25,8 +25,8 @@ from daemon.camera.errors import (
     FrameTimeoutError,
 )
 from daemon.camera.realsense import RealSenseCamera, list_serials
-from daemon.camera.sim import SimCamera
 from daemon.errors import CameraError
+from daemon.sim.camera import SimCamera
 from daemon.sim.software_device import record_depth_file
 from recordings.rig import RigGeometry
 

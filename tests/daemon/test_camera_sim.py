@@ -22,8 +22,8 @@ from daemon.camera.config import (
     TemporalConfig,
 )
 from daemon.camera.errors import CameraStateError, DeviceLostError, FrameTimeoutError
-from daemon.camera.sim import SimCamera, sim_intrinsics
 from daemon.errors import CameraError, ConfigError
+from daemon.sim.camera import SimCamera, sim_intrinsics
 from daemon.sim.d415_noise import D415NoiseModel
 from daemon.sim.objects import UnknownObjectError, mesh_arrays
 from daemon.sim.scene import _box

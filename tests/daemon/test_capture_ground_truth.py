@@ -14,7 +14,7 @@ import pytest
 import trimesh
 from click.testing import CliRunner
 
-import daemon.camera.sim
+import daemon.sim.camera
 from daemon.cli import main
 from daemon.seeds import capture_seed
 from daemon.sim.mounting import MountingMode, mount_catalogue_object
@@ -29,13 +29,13 @@ OBJECT = "torus_knot"
 def rendered(monkeypatch: pytest.MonkeyPatch) -> list[Any]:
     """The meshes the simulated cameras were given, in order."""
     seen: list[Any] = []
-    original = daemon.camera.sim.SimCamera.__init__
+    original = daemon.sim.camera.SimCamera.__init__
 
     def spy(self: Any, *args: Any, **kwargs: Any) -> None:
         seen.append(kwargs.get("mesh"))
         original(self, *args, **kwargs)
 
-    monkeypatch.setattr(daemon.camera.sim.SimCamera, "__init__", spy)
+    monkeypatch.setattr(daemon.sim.camera.SimCamera, "__init__", spy)
     return seen
 
 

@@ -36,7 +36,7 @@ from daemon.session import (
     install_signal_handlers,
 )
 from daemon.sim.dxl_faults import Fault
-from daemon.simrig import SimRig
+from daemon.sim.rig import SimRig
 from daemon.status import DaemonState
 from recordings.reader import open_session
 from recordings.types import Capture, SessionMeta

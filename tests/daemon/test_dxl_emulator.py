@@ -422,7 +422,7 @@ def test_firmware_before_42_knows_neither_clear_nor_the_reset_guard() -> None:
 def test_time_scale_must_be_a_finite_positive_factor(scale: float) -> None:
     from daemon.errors import ConfigError
     from daemon.motors.config import load_rig_config
-    from daemon.simrig import SimRig
+    from daemon.sim.rig import SimRig
     from recordings.rig import RigGeometry
 
     with pytest.raises(ValueError, match="time_scale"):

@@ -10,7 +10,7 @@ import open3d as o3d
 import pytest
 
 from daemon.camera.config import CameraConfig, PoseErrorConfig
-from daemon.camera.sim import sim_intrinsics
+from daemon.sim.camera import sim_intrinsics
 from daemon.sim.objects import mesh_arrays
 from daemon.sim.scene import (
     Part,

@@ -60,7 +60,7 @@ def live(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[Live]:
             return real_move(yaw_ticks, pitch_ticks)
 
         bus.move = move
-        from daemon.camera.sim import SimCamera
+        from daemon.sim.camera import SimCamera
 
         real_capture = SimCamera.capture
 

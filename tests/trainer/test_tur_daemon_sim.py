@@ -10,7 +10,7 @@ import dataclasses
 import numpy as np
 
 from daemon.camera.config import CameraConfig, PoseErrorConfig
-from daemon.camera.sim import SimCamera
+from daemon.sim.camera import SimCamera
 from daemon.sim.objects import mesh_arrays
 from recordings.rig import RigGeometry
 from trainer.actions import ActionGrid

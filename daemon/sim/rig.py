@@ -22,9 +22,9 @@ from daemon.motors.base import MotorBus, MoveResult
 
 if TYPE_CHECKING:
     from daemon.camera.config import CameraConfig
-    from daemon.camera.sim import SimCamera
     from daemon.motors.config import MotorRigConfig
     from daemon.motors.driver import DynamixelBus
+    from daemon.sim.camera import SimCamera
     from daemon.sim.dxl_emulator import EmulatorProcess
     from daemon.sim.scene import Mesh
     from recordings.rig import RigGeometry
@@ -162,7 +162,7 @@ class SimRig:
 
     def camera_factory(self) -> SimCamera:
         """A new simulated D415 rendering the object at the bus's read-back pose."""
-        from daemon.camera.sim import SimCamera
+        from daemon.sim.camera import SimCamera
 
         if self._bus is None:
             raise RuntimeError("SimRig.start() first")
