@@ -36,7 +36,8 @@ from trainer.tur.transform import (
     translation_m,
 )
 from trainer.tur.union import filter_cloud, union
-from trainer.viewstore import StoreSettings, ViewStoreConfig, build_views
+from trainer.views.build import ViewStoreConfig, build_views
+from trainer.views.store import StoreSettings
 
 ERROR_DEG = 3.0  # injected pose errors: up to this rotation ...
 ERROR_M = 0.003  # ... and translation

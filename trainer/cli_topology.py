@@ -181,7 +181,7 @@ def hash_command(
     is missing; refuses a table made with other settings or views.
     """
     from trainer.hashtable import HashConfig, StoreSource, run
-    from trainer.viewstore import build_views
+    from trainer.views.build import build_views
 
     names = tuple(n for item in objects for n in item.split(",") if n) or None
     store_cfg = view_store_config(recordings, names, progress=not no_progress, **store_opts)

@@ -73,9 +73,10 @@ def view_store_options(func: F) -> F:
 def view_store_config(
     recordings: Sequence[Path], objects: Sequence[str] | None, **opts: Any
 ) -> Any:
-    """A :class:`trainer.viewstore.ViewStoreConfig` from :func:`view_store_options`."""
+    """A :class:`trainer.views.build.ViewStoreConfig` from :func:`view_store_options`."""
     from trainer.tur.config import TurConfig
-    from trainer.viewstore import StoreSettings, ViewStoreConfig
+    from trainer.views.build import ViewStoreConfig
+    from trainer.views.store import StoreSettings
 
     tur = TurConfig().with_mode(opts.get("mode", "global"))
     voxel = opts.get("voxel_m")
@@ -166,7 +167,7 @@ def tur_command(
     first use, rebuilt when the recordings change); pairwise mode registers just these
     views, in this order, each to the union of those before it (the paper's TUR).
     """
-    from trainer.tur.run import TurRunConfig, run
+    from trainer.views.tur_stage import TurRunConfig, run
 
     def go() -> Any:
         store_cfg = view_store_config(recordings, [object_name], **opts)
@@ -207,7 +208,7 @@ def views_build(
     recordings: tuple[Path, ...], objects: tuple[str, ...], as_json: bool, **opts: Any
 ) -> None:
     """Build or refresh the view store from recordings."""
-    from trainer.viewstore import build_views
+    from trainer.views.build import build_views
 
     cfg = view_store_config(recordings, objects, progress=not as_json, **opts)
     report = _user_errors(lambda: build_views(cfg))
@@ -251,7 +252,7 @@ def views_build(
 @click.option("--json", "as_json", is_flag=True, help="One JSON document on stdout.")
 def views_show(store_dir: Path, objects: tuple[str, ...], as_json: bool) -> None:
     """Show what the view store holds: coverage, registration, fallbacks."""
-    from trainer.viewstore import ViewStore
+    from trainer.views.store import ViewStore
 
     store = _user_errors(lambda: ViewStore.open(store_dir))
     names = list(objects) or store.objects
@@ -287,7 +288,7 @@ def views_show(store_dir: Path, objects: tuple[str, ...], as_json: bool) -> None
 @view_store_options
 def views_check(recordings: tuple[Path, ...], objects: tuple[str, ...], **opts: Any) -> None:
     """Re-read the recordings and say whether the store is current (exit 1 if stale)."""
-    from trainer.viewstore import check_current
+    from trainer.views.build import check_current
 
     cfg = view_store_config(recordings, objects, **opts)
     status = _user_errors(lambda: check_current(cfg))

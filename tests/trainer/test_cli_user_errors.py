@@ -13,7 +13,7 @@ from click.testing import CliRunner
 from trainer.cli import main
 from trainer.cloudio import read_cloud
 from trainer.errors import ConfigError, DataError
-from trainer.tur import run as tur_run
+from trainer.views import tur_stage as tur_run
 
 
 def invoke(*args: str) -> tuple[int, str]:

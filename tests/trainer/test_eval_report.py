@@ -143,7 +143,8 @@ def test_run_with_a_real_view_store(tmp_path: Path) -> None:
     """Coverage gain and the new-surface baseline from views built by TUR."""
     from trainer.policy.evaluate import run
     from trainer.tur.synthetic import PinholeCamera, SyntheticRig, block_with_hole, write_session
-    from trainer.viewstore import ViewStore, ViewStoreConfig, build_views
+    from trainer.views.build import ViewStoreConfig, build_views
+    from trainer.views.store import ViewStore
 
     patch = [GRID.index(y, p) for y in range(0, 20, 2) for p in range(3, 6)]  # 30 buckets
     scene = SyntheticRig(block_with_hole(), camera=PinholeCamera(stride=4))

@@ -13,7 +13,7 @@ from trainer.cli import main
 from trainer.hashtable import load_tables
 from trainer.topology import compute_betti
 from trainer.tur.synthetic import PinholeCamera, SyntheticRig, block_with_hole, write_session
-from trainer.viewstore import ViewStore
+from trainer.views.store import ViewStore
 
 GRID = ActionGrid()
 ACTIONS = [GRID.index(y, p) for y in range(2) for p in range(4, 6)]

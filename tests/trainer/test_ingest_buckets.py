@@ -8,13 +8,13 @@ import numpy as np
 import pytest
 
 from trainer.actions import ActionGrid
-from trainer.buckets import (
+from trainer.errors import ConfigError
+from trainer.views.buckets import (
     Coverage,
     distance_to_centre_rad,
     select_representatives,
     wrap_angle_rad,
 )
-from trainer.errors import ConfigError
 
 
 def test_wrap_angle() -> None:

@@ -21,7 +21,7 @@ from recordings.synthetic import demo_meta, demo_points
 from recordings.types import Capture, CaptureStatus
 from recordings.writer import SessionWriter
 from trainer.errors import ConfigError
-from trainer.ingest import (
+from trainer.views.ingest import (
     DAMAGE_NON_FINITE,
     DAMAGE_OUTSIDE_CROP,
     IngestConfig,

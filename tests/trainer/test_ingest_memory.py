@@ -7,7 +7,7 @@ import tracemalloc
 from pathlib import Path
 
 from recordings.synthetic import write_demo_session
-from trainer.ingest import IngestConfig, ingest
+from trainer.views.ingest import IngestConfig, ingest
 
 N_POINTS = 4000
 CLOUD_BYTES = N_POINTS * 3 * 4  # float32 (N, 3)

@@ -12,9 +12,9 @@ from click.testing import CliRunner
 from trainer.actions import ActionGrid
 from trainer.cli import main
 from trainer.errors import ConfigError
-from trainer.tur.run import parse_view
 from trainer.tur.synthetic import PinholeCamera, SyntheticRig, block_with_hole, write_session
-from trainer.viewstore import ViewStore
+from trainer.views.store import ViewStore
+from trainer.views.tur_stage import parse_view
 
 GRID = ActionGrid()
 PATCH = [GRID.index(y, p) for y in range(4) for p in range(3, 6)]

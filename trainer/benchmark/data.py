@@ -147,7 +147,7 @@ def load_objects(
     """Every object that has a table, views and a recording, with its view features
     (cached under ``cache_dir`` when given, keyed by the views' content key, the table's
     Betti numbers, the grid and :data:`FEATURES_VERSION`)."""
-    from trainer.viewstore import ViewStore
+    from trainer.views.store import ViewStore
 
     infos = read_object_infos(recordings, objects)
     store = ViewStore.open(store_dir)

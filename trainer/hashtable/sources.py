@@ -28,7 +28,7 @@ class ViewConfigLike(Protocol):
 
 
 class ObjectViewsLike(Protocol):
-    """One object's registered views (``trainer.viewstore.ObjectViews`` satisfies it)."""
+    """One object's registered views (``trainer.views.store.ObjectViews`` satisfies it)."""
 
     @property
     def object_name(self) -> str: ...
@@ -83,6 +83,6 @@ class StoreSource:
         return f"view store {self.store_dir}"
 
     def open(self) -> ViewSource:
-        from trainer.viewstore import ViewStore
+        from trainer.views.store import ViewStore
 
         return ViewStore.open(Path(self.store_dir))

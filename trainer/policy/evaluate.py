@@ -173,7 +173,7 @@ def _jsonable(v: Any) -> Any:
 # --------------------------------------------------------------------------- running
 def load_clouds(path: Path, objects: tuple[str, ...], n_actions: int) -> dict[str, dict[int, Any]]:
     """Registered object-frame views of those ``objects`` that the TUR view store holds."""
-    from trainer.viewstore import ViewStore
+    from trainer.views.store import ViewStore
 
     store = ViewStore.open(path)
     have = set(store.objects)

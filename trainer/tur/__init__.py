@@ -1,10 +1,10 @@
-"""TUR: transform, union, registration of the views of one object.
+"""TUR: transform, union, registration of the views of one object (a library: the
+stage that ingests recordings and keeps the registered views is :mod:`trainer.views`).
 
 * :mod:`trainer.tur.transform`: camera frame -> object frame from the recorded rig;
 * :mod:`trainer.tur.registration`: one ICP registration and its acceptance check;
 * :mod:`trainer.tur.multiview`: all views of an object into one frame (global/pairwise);
 * :mod:`trainer.tur.union`: concatenation and filters;
 * :mod:`trainer.tur.config`: the stage's typed configuration;
-* :mod:`trainer.tur.run`: the ``nbv-train tur`` stage (a union of chosen views to a file);
 * :mod:`trainer.tur.synthetic`: simulated views of a mesh, for tests and benchmarks.
 """

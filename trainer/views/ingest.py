@@ -6,7 +6,7 @@ and cloud location (session, segment, capture index) go into a :class:`ViewIndex
 Clouds are not kept (5,000 captures of 20k points would be 1.2 GB), except, with
 ``keep_per_bucket = K``, those of the K captures nearest to each bucket's centre seen so
 far (a streaming top-K: at most K x 200 clouds in memory, and the result is exactly
-:func:`trainer.buckets.select_representatives` on the whole index). Other clouds are
+:func:`trainer.views.buckets.select_representatives` on the whole index). Other clouds are
 loaded later by :func:`load_clouds`.
 
 What the reader skipped (torn or incomplete captures, captures whose CRC failed,
@@ -42,13 +42,13 @@ from recordings.reader import SessionReader, find_sessions, open_session, read_f
 from recordings.rig import RigGeometry
 from recordings.types import Capture
 from trainer.actions import ActionGrid
-from trainer.buckets import (
+from trainer.errors import ConfigError, DataError
+from trainer.views.buckets import (
     BucketSelection,
     Coverage,
     distance_to_centre_rad,
     select_representatives,
 )
-from trainer.errors import ConfigError, DataError
 
 log = logging.getLogger(__name__)
 

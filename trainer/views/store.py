@@ -1,34 +1,25 @@
-"""The registered view store: each object's bucket views, registered into one object
-frame, cached on disk and keyed by the recording's content.
+"""The registered view store's format: read it, and write one object's entry.
+
+Each object's bucket views, registered into one object frame, cached on disk and keyed
+by the recording's content. The layout, the arrays of an object file and the rules of
+the content key are specified in ``trainer/views/FORMAT.md``; :mod:`trainer.views.build`
+makes the entries (ingest, TUR, filter) and is the only writer.
 
 Layout of a store directory::
 
     index.json                      format version and one entry per object
-    <object>.<key12>.npz            the object's views (NumPy; not compressed: float32
-                                    coordinates only shrink to ~92% with zlib, for 2-4 s)
-
-Each object's views are the bucket representatives (``views_per_bucket = K``: the K
-captures nearest to the bucket centre) after TUR: kinematic transform, registration
-(``global`` mode by default, so that the union of any two views is a concatenation) and
-the per-view filter (voxel, optional outliers). The entry's ``content_key`` hashes the
-recorded content (every capture's ticks, status and cloud bytes, the rig) and the
-settings; a build compares it with the recordings and rebuilds what changed.
-
-A cheap file fingerprint (session ids, segment names, sizes, mtimes) is kept too: when
-it is unchanged the recordings are not re-read (``verify_content=True`` re-reads them
-anyway); when it changed, the content key decides.
+    <object>.<key12>.npz            the object's views
+    .lock                           flock of writers (one build at a time)
 """
 
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import fcntl
 import hashlib
 import json
 import logging
 import os
-import time
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -37,23 +28,12 @@ from typing import IO, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from recordings.reader import find_sessions
 from recordings.rig import RigGeometry
 from trainer.actions import ActionGrid
-from trainer.buckets import Coverage
 from trainer.errors import ConfigError, DataError, StoreError
-from trainer.ingest import IngestConfig, ViewIndex, ingest
 from trainer.tur.config import TurConfig
-from trainer.tur.multiview import (
-    MultiviewReport,
-    RejectedRegistration,
-    ViewInput,
-    ViewRegistration,
-    register_to_anchor,
-    register_views,
-)
-from trainer.tur.transform import apply
-from trainer.tur.union import filter_cloud
+from trainer.tur.multiview import MultiviewReport
+from trainer.views.buckets import Coverage
 
 log = logging.getLogger(__name__)
 
@@ -127,27 +107,6 @@ def content_key(recording_hash: str, settings: StoreSettings) -> str:
         separators=(",", ":"),
     )
     return hashlib.sha256(text.encode()).hexdigest()
-
-
-@dataclass(frozen=True)
-class ViewStoreConfig:
-    """Build (or refresh) the view store of some objects from recordings."""
-
-    recordings: tuple[Path, ...]
-    store_dir: Path | None = None  # None: default_store_dir(recordings)
-    objects: tuple[str, ...] | None = None  # None: every object in the recordings
-    settings: StoreSettings = field(default_factory=StoreSettings)
-    rebuild: bool = False  # rebuild even when the stored key is current
-    verify_content: bool = False  # re-read the recordings even if their files look unchanged
-    progress: bool = False
-
-    def __post_init__(self) -> None:
-        if not self.recordings:
-            raise ConfigError("no recordings directory given")
-
-    @property
-    def resolved_store_dir(self) -> Path:
-        return self.store_dir if self.store_dir is not None else default_store_dir(self.recordings)
 
 
 @dataclass(frozen=True)
@@ -323,28 +282,28 @@ class ViewStore:
 
 
 # ----------------------------------------------------------------------------- files
+_VIEW_ARRAYS = (
+    "actions",
+    "ranks",
+    "session_ids",
+    "capture_indices",
+    "yaw_ticks",
+    "pitch_ticks",
+    "kinematic",
+    "corrections",
+    "fallback",
+    "fitness",
+    "rmse_m",
+)
+
+
 def _load_object(path: Path, e: StoreEntry) -> ObjectViews:
     try:
         with np.load(path, allow_pickle=False) as z:
             meta = json.loads(str(z["meta"]))
             points = z["points"]
             offsets = z["offsets"]
-            arrays = {
-                k: z[k]
-                for k in (
-                    "actions",
-                    "ranks",
-                    "session_ids",
-                    "capture_indices",
-                    "yaw_ticks",
-                    "pitch_ticks",
-                    "kinematic",
-                    "corrections",
-                    "fallback",
-                    "fitness",
-                    "rmse_m",
-                )
-            }
+            arrays = {k: z[k] for k in _VIEW_ARRAYS}
     except (OSError, ValueError, KeyError) as exc:
         raise DataError(f"view store file {path} is missing or damaged: {exc!r}") from exc
     if meta.get("content_key") != e.content_key:
@@ -395,7 +354,7 @@ def _load_object(path: Path, e: StoreEntry) -> ObjectViews:
     )
 
 
-def _atomic_write(path: Path, write: Any) -> None:
+def atomic_write(path: Path, write: Any) -> None:
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
         write(tmp)
@@ -418,7 +377,7 @@ def _open_lock(store: Path) -> IO[str]:
 
 
 @contextlib.contextmanager
-def _locked(store: Path) -> Iterator[None]:
+def locked(store: Path) -> Iterator[None]:
     with _open_lock(store) as f:
         fcntl.flock(f, fcntl.LOCK_EX)
         try:
@@ -427,7 +386,7 @@ def _locked(store: Path) -> Iterator[None]:
             fcntl.flock(f, fcntl.LOCK_UN)
 
 
-def _read_index(store: Path) -> dict[str, Any]:
+def read_index(store: Path) -> dict[str, Any]:
     index = store / INDEX_NAME
     if not index.is_file():
         return {"format_version": STORE_FORMAT_VERSION, "objects": {}}
@@ -438,294 +397,83 @@ def _read_index(store: Path) -> dict[str, Any]:
     return data
 
 
-def _write_index(store: Path, data: dict[str, Any]) -> None:
-    _atomic_write(
+def write_index(store: Path, data: dict[str, Any]) -> None:
+    atomic_write(
         store / INDEX_NAME, lambda p: p.write_text(json.dumps(data, indent=1, sort_keys=True))
     )
 
 
-# ----------------------------------------------------------------------------- build
-@dataclass(frozen=True)
-class ObjectBuild:
-    """What a build did for one object."""
-
-    object_name: str
-    status: str  # "built" (new), "rebuilt" (content or settings changed), "current"
-    content_key: str
-    n_views: int
-    coverage: Coverage
-    registration: MultiviewReport
-    n_skipped_captures: int = 0  # torn/duplicate captures the reader skipped
-    duration_s: float = 0.0
-
-    def summary(self) -> str:
-        text = (
-            f"{self.object_name}: {self.status}, {self.n_views} views, "
-            f"{self.coverage.summary()}; {self.registration.summary()}"
-        )
-        if self.n_skipped_captures:
-            text += f"; {self.n_skipped_captures} captures skipped by the reader"
-        return text
 
 
-@dataclass(frozen=True)
-class BuildReport:
-    store: ViewStore
-    objects: tuple[ObjectBuild, ...]
+def object_file_name(object_name: str, key: str) -> str:
+    return f"{object_name}.{key[:12]}.npz"
 
 
-def recording_fingerprint(session_dirs: Sequence[Path]) -> str:
-    """sha256 of (session dir name, segment name, size, mtime) of every segment."""
-    h = hashlib.sha256()
-    for d in sorted(session_dirs, key=lambda p: p.name):
-        for seg in sorted(d.glob("segment-*.mcap")):
-            st = seg.stat()
-            h.update(f"{d.name}/{seg.name}|{st.st_size}|{st.st_mtime_ns}\n".encode())
-    return h.hexdigest()
-
-
-def _sessions(recordings: Sequence[Path]) -> dict[str, list[Path]]:
-    out: dict[str, list[Path]] = {}
-    for root in recordings:
-        if not Path(root).exists():
-            raise DataError(f"recordings directory {root} does not exist")
-        for ref in find_sessions(Path(root)):
-            dirs = out.setdefault(ref.object_name, [])
-            if ref.session_dir.resolve() not in dirs:
-                dirs.append(ref.session_dir.resolve())
-    return out
-
-
-def _register_object(
-    index: ViewIndex, settings: StoreSettings, progress: bool
-) -> tuple[list[tuple[int, int, ViewInput, ViewRegistration]], MultiviewReport]:
-    """(action, rank, view, registration) of every kept view, and the report."""
-    sel = index.selection(settings.views_per_bucket)
-    clouds = index.kept_clouds
-
-    def view(pos: int) -> ViewInput:
-        r = index.records[pos]
-        return ViewInput(pos, clouds[pos], r.yaw_ticks, r.pitch_ticks, index.rig(r))
-
-    reps = [view(sel.members[a][0]) for a in sel.actions]
-    tur = settings.tur
-    result = register_views(reps, tur.registration, tur.multiview, progress=progress)
-    regs = result.by_key()
-    out = [(a, 0, v, regs[v.key]) for a, v in zip(sel.actions, reps, strict=True)]
-    n_extra = 0
-    rejected: list[RejectedRegistration] = []
-    for a, rep in zip(sel.actions, reps, strict=True):
-        for rank, pos in enumerate(sel.members[a][1:], 1):
-            extra = view(pos)
-            reg = register_to_anchor(extra, rep, regs[rep.key], tur.registration)
-            n_extra += 1
-            if reg.fallback:
-                rejected.append(RejectedRegistration(extra.key, rep.key, reg.reason))
-            out.append((a, rank, extra, reg))
-    report = result.report
-    if n_extra:  # extra views: one registration each, onto their bucket's representative
-        report = dataclasses.replace(
-            report,
-            n_views=report.n_views + n_extra,
-            n_registrations=report.n_registrations + n_extra,
-            n_rejected=report.n_rejected + len(rejected),
-            fallback_keys=report.fallback_keys + tuple(r.source_key for r in rejected),
-            rejected=report.rejected + tuple(rejected),
-        )
-    return out, report
-
-
-def _save_object(
+def write_object(
     store: Path,
     *,
-    name: str,
+    object_name: str,
     key: str,
-    index: ViewIndex,
+    rig: RigGeometry,
     settings: StoreSettings,
-    views: list[tuple[int, int, ViewInput, ViewRegistration]],
-    report: MultiviewReport,
-) -> tuple[str, int]:
-    filtered = [
-        filter_cloud(apply(reg.transform, v.points_camera_m), settings.tur.union)
-        for _, _, v, reg in views
-    ]
+    registration: MultiviewReport,
+    views: Sequence[tuple[ViewInfo, NDArray[np.floating]]],
+) -> str:
+    """Write one object's views (each its info and its filtered object-frame cloud) to
+    ``store`` atomically; returns the file name (the index entry is the caller's)."""
     offsets = np.zeros(len(views) + 1, dtype=np.int64)
-    offsets[1:] = np.cumsum([len(c) for c in filtered])
-    recs = [index.records[v.key] for _, _, v, _ in views]
+    offsets[1:] = np.cumsum([len(c) for _, c in views])
+    infos = [v for v, _ in views]
     meta = {
         "format_version": STORE_FORMAT_VERSION,
-        "object_name": name,
+        "object_name": object_name,
         "content_key": key,
-        "rig": index.grid.rig.to_json(),
+        "rig": rig.to_json(),
         "settings": settings.to_dict(),
-        "registration": report.to_dict(),
+        "registration": registration.to_dict(),
     }
+    clouds = [c for _, c in views]
     arrays: dict[str, NDArray[Any]] = {
         "meta": np.array(json.dumps(meta)),
-        "points": (np.concatenate(filtered) if filtered else np.zeros((0, 3))).astype(np.float32),
+        "points": (np.concatenate(clouds) if clouds else np.zeros((0, 3))).astype(np.float32),
         "offsets": offsets,
-        "actions": np.array([a for a, _, _, _ in views], dtype=np.int32),
-        "ranks": np.array([k for _, k, _, _ in views], dtype=np.int32),
-        "session_ids": np.array([r.session_id for r in recs], dtype=str),
-        "capture_indices": np.array([r.capture_index for r in recs], dtype=np.int64),
-        "yaw_ticks": np.array([r.yaw_ticks for r in recs], dtype=np.int32),
-        "pitch_ticks": np.array([r.pitch_ticks for r in recs], dtype=np.int32),
-        "kinematic": np.array([g.kinematic for *_, g in views]).reshape(-1, 4, 4),
-        "corrections": np.array([g.correction for *_, g in views]).reshape(-1, 4, 4),
-        "fallback": np.array([g.fallback for *_, g in views], dtype=bool),
-        "fitness": np.array([g.fitness for *_, g in views], dtype=np.float64),
-        "rmse_m": np.array([g.rmse_m for *_, g in views], dtype=np.float64),
+        "actions": np.array([v.action for v in infos], dtype=np.int32),
+        "ranks": np.array([v.rank for v in infos], dtype=np.int32),
+        "session_ids": np.array([v.session_id for v in infos], dtype=str),
+        "capture_indices": np.array([v.capture_index for v in infos], dtype=np.int64),
+        "yaw_ticks": np.array([v.yaw_ticks for v in infos], dtype=np.int32),
+        "pitch_ticks": np.array([v.pitch_ticks for v in infos], dtype=np.int32),
+        "kinematic": np.array([v.kinematic for v in infos]).reshape(-1, 4, 4),
+        "corrections": np.array([v.correction for v in infos]).reshape(-1, 4, 4),
+        "fallback": np.array([v.fallback for v in infos], dtype=bool),
+        "fitness": np.array([v.fitness for v in infos], dtype=np.float64),
+        "rmse_m": np.array([v.rmse_m for v in infos], dtype=np.float64),
     }
-    file = f"{name}.{key[:12]}.npz"
+    file = object_file_name(object_name, key)
 
     def write(tmp: Path) -> None:
         with tmp.open("wb") as f:
             np.savez(f, allow_pickle=False, **arrays)
 
-    _atomic_write(store / file, write)
-    return file, len(views)
-
-
-def build_views(cfg: ViewStoreConfig) -> BuildReport:
-    """Bring the store up to date for the configured objects; report what was done."""
-    store = cfg.resolved_store_dir
-    sessions = _sessions(cfg.recordings)
-    if not sessions:
-        dirs = ", ".join(map(str, cfg.recordings)) or "(none given)"
-        raise DataError(
-            f"no recordings under {dirs} (expected DIR/<object>/<session>/segment-*.mcap)"
-        )
-    names = list(cfg.objects) if cfg.objects is not None else sorted(sessions)
-    missing = [n for n in names if n not in sessions]
-    if missing:
-        raise DataError(
-            f"no recordings of object(s) {', '.join(map(repr, missing))} under "
-            f"{', '.join(map(str, cfg.recordings))} "
-            f"(objects found: {', '.join(sorted(sessions)) or 'none'})"
-        )
-    s = cfg.settings
-    builds: list[ObjectBuild] = []
-    with _locked(store):
-        data = _read_index(store)
-        for name in names:
-            t0 = time.perf_counter()
-            old = data["objects"].get(name)
-            old_entry = StoreEntry.from_dict(name, old) if old else None
-            fp = recording_fingerprint(sessions[name])
-            if (
-                old_entry is not None
-                and not cfg.rebuild
-                and not cfg.verify_content
-                and old_entry.fingerprint == fp
-                and old_entry.settings == s
-                and (store / old_entry.file).is_file()
-            ):
-                builds.append(
-                    ObjectBuild(
-                        name,
-                        "current",
-                        old_entry.content_key,
-                        old_entry.n_views,
-                        old_entry.coverage,
-                        old_entry.registration,
-                    )
-                )
-                continue
-            index = ingest(
-                cfg.recordings,
-                [name],
-                IngestConfig(
-                    n_yaw=s.n_yaw,
-                    n_pitch=s.n_pitch,
-                    keep_per_bucket=s.views_per_bucket,
-                    min_points=s.min_points,
-                    progress=cfg.progress,
-                ),
-            )[name]
-            key = content_key(index.content_hash, s)
-            if (
-                old_entry is not None
-                and not cfg.rebuild
-                and old_entry.content_key == key
-                and (store / old_entry.file).is_file()
-            ):
-                data["objects"][name] = {**old, "fingerprint": fp}
-                _write_index(store, data)
-                builds.append(
-                    ObjectBuild(
-                        name,
-                        "current",
-                        key,
-                        old_entry.n_views,
-                        old_entry.coverage,
-                        old_entry.registration,
-                        index.n_skipped,
-                    )
-                )
-                continue
-            views, report = _register_object(index, s, cfg.progress)
-            file, n_views = _save_object(
-                store, name=name, key=key, index=index, settings=s, views=views, report=report
-            )
-            entry = StoreEntry(
-                name, file, key, fp, n_views, index.coverage, s, report, time.time_ns()
-            )
-            data["objects"][name] = entry.to_dict()
-            _write_index(store, data)
-            if old_entry is not None and old_entry.file != file:
-                with contextlib.suppress(FileNotFoundError):
-                    (store / old_entry.file).unlink()
-            status = "built" if old_entry is None else "rebuilt"
-            b = ObjectBuild(
-                name,
-                status,
-                key,
-                n_views,
-                index.coverage,
-                report,
-                index.n_skipped,
-                time.perf_counter() - t0,
-            )
-            log.info("view store: %s", b.summary())
-            builds.append(b)
-    return BuildReport(ViewStore.open(store), tuple(builds))
-
-
-def build_view_store(cfg: ViewStoreConfig) -> ViewStore:
-    """Build or refresh the view store (see :func:`build_views`) and open it."""
-    return build_views(cfg).store
-
-
-def check_current(cfg: ViewStoreConfig) -> dict[str, bool]:
-    """Per object: does the store hold views of the recordings' current content and
-    the configured settings? (Re-reads the recordings.)"""
-    store = ViewStore.open(cfg.resolved_store_dir)
-    names = list(cfg.objects) if cfg.objects is not None else store.objects
-    s = cfg.settings
-    out: dict[str, bool] = {}
-    for name, index in ingest(
-        cfg.recordings,
-        names,
-        IngestConfig(n_yaw=s.n_yaw, n_pitch=s.n_pitch, min_points=s.min_points),
-    ).items():
-        out[name] = store.is_current(name, content_key(index.content_hash, s))
-    return out
+    atomic_write(store / file, write)
+    return file
 
 
 __all__ = [
-    "BuildReport",
-    "ObjectBuild",
+    "DEFAULT_STORE_NAME",
+    "INDEX_NAME",
+    "STORE_FORMAT_VERSION",
     "ObjectViews",
     "StaleViewStoreError",
     "StoreEntry",
     "StoreSettings",
     "ViewInfo",
     "ViewStore",
-    "ViewStoreConfig",
-    "build_view_store",
-    "build_views",
-    "check_current",
+    "atomic_write",
     "content_key",
     "default_store_dir",
-    "recording_fingerprint",
+    "locked",
+    "read_index",
+    "write_index",
+    "write_object",
 ]

@@ -13,15 +13,8 @@ from trainer.errors import DataError
 from trainer.tur.config import TurConfig
 from trainer.tur.synthetic import PinholeCamera, SyntheticRig, block_with_hole, write_session
 from trainer.tur.transform import apply, invert, rotation_angle_deg, translation_m
-from trainer.viewstore import (
-    StaleViewStoreError,
-    StoreSettings,
-    ViewStore,
-    ViewStoreConfig,
-    build_views,
-    check_current,
-    default_store_dir,
-)
+from trainer.views.build import ViewStoreConfig, build_views, check_current
+from trainer.views.store import StaleViewStoreError, StoreSettings, ViewStore, default_store_dir
 
 GRID = ActionGrid()
 PATCH = [GRID.index(y, p) for y in range(5) for p in range(3, 7)]  # 20 of the 200 buckets

@@ -23,12 +23,13 @@ from numpy.typing import NDArray
 
 from trainer.actions import ActionGrid
 from trainer.errors import ConfigError, DataError
-from trainer.ingest import IngestConfig, ingest
 from trainer.tur.io import write_cloud, write_preview
 from trainer.tur.multiview import MultiviewReport, ViewInput, register_views
 from trainer.tur.transform import apply
 from trainer.tur.union import filter_cloud
-from trainer.viewstore import StoreSettings, ViewStoreConfig, build_view_store
+from trainer.views.build import ViewStoreConfig, build_view_store
+from trainer.views.ingest import IngestConfig, ingest
+from trainer.views.store import StoreSettings
 
 log = logging.getLogger(__name__)
 
