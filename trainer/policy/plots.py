@@ -14,7 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from trainer.policy.checkpoint import CycleRecord
-from trainer.policy.evaluate import HeatmapSample, PaperReference, SplitReport
+from trainer.policy.results import HeatmapSample, PaperReference, SplitReport
 
 
 def plot_training_curves(history: Sequence[CycleRecord], path: Path) -> Path:

@@ -5,7 +5,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from trainer.policy.evaluate import EvalReport, SplitReport
 from trainer.policy.metrics import MethodMetrics, fmt
 from trainer.policy.plots import (
     plot_angular_histogram,
@@ -13,6 +12,7 @@ from trainer.policy.plots import (
     plot_heatmap,
     plot_training_curves,
 )
+from trainer.policy.results import EvalReport, SplitReport
 
 
 @dataclass(frozen=True)
