@@ -18,8 +18,8 @@ EXTRA = "trainer"
 REQUIRES: Mapping[str, str] = {
     "scipy": "scipy",
     "open3d": "open3d",
-    "numba": "numba",
     "torch": "torch",
+    "numba": "numba",
     "scikit-learn": "sklearn",
     "trimesh": "trimesh",
     "dask": "distributed",  # dask[distributed]: the distributed package
