@@ -20,7 +20,13 @@ F = TypeVar("F", bound=Callable[..., Any])
 
 
 def view_store_options(func: F) -> F:
-    """Options that decide the view store's location and settings."""
+    """Options that decide the view store's location and settings (their defaults are
+    :class:`~trainer.views.store.StoreSettings`' and :class:`~trainer.tur.config.TurConfig`'s)."""
+    from trainer.tur.config import TurConfig
+    from trainer.views.store import StoreSettings
+
+    store, tur = StoreSettings(), TurConfig()
+    voxel = tur.union.voxel_size_m
     options = [
         click.option(
             "--store",
@@ -32,14 +38,14 @@ def view_store_options(func: F) -> F:
         click.option(
             "--views-per-bucket",
             type=click.IntRange(1, 64),
-            default=1,
+            default=store.views_per_bucket,
             show_default=True,
             help="Captures kept per bucket (the nearest to its centre first).",
         ),
         click.option(
             "--mode",
             type=click.Choice(["global", "pairwise"]),
-            default="global",
+            default=tur.multiview.mode,
             show_default=True,
             help="Registration: global (all views into one frame) or pairwise "
             "(the paper's: each view to the growing union).",
@@ -48,19 +54,20 @@ def view_store_options(func: F) -> F:
             "--voxel-m",
             type=FiniteFloat(0.0),
             default=None,
-            help="Voxel filter of each registered view, metres; 0 = off [default: 0.0005].",
+            help="Voxel filter of each registered view, metres; 0 = off "
+            f"[default: {voxel if voxel is not None else 0:g}].",
         ),
         click.option(
             "--yaw-buckets",
             type=click.IntRange(1, 720),
-            default=20,
+            default=store.n_yaw,
             show_default=True,
             help="Yaw buckets (over the full turn).",
         ),
         click.option(
             "--pitch-buckets",
             type=click.IntRange(1, 360),
-            default=10,
+            default=store.n_pitch,
             show_default=True,
             help="Pitch buckets (over the pitch limits).",
         ),
@@ -71,31 +78,39 @@ def view_store_options(func: F) -> F:
 
 
 def view_store_config(
-    recordings: Sequence[Path], objects: Sequence[str] | None, **opts: Any
+    recordings: Sequence[Path],
+    objects: Sequence[str] | None,
+    *,
+    store_dir: Path | None,
+    views_per_bucket: int,
+    mode: str,
+    voxel_m: float | None,
+    yaw_buckets: int,
+    pitch_buckets: int,
+    rebuild: bool = False,
+    verify: bool = False,
+    progress: bool = True,
 ) -> Any:
-    """A :class:`trainer.views.build.ViewStoreConfig` from :func:`view_store_options`."""
+    """A :class:`trainer.views.build.ViewStoreConfig` from :func:`view_store_options`'
+    values (every one of them given: their defaults live in the options)."""
     from trainer.tur.config import TurConfig
     from trainer.views.build import ViewStoreConfig
     from trainer.views.store import StoreSettings
 
-    tur = TurConfig().with_mode(opts.get("mode", "global"))
-    voxel = opts.get("voxel_m")
-    if voxel is not None:
-        tur = tur.with_voxel(voxel if voxel > 0 else None)
+    tur = TurConfig().with_mode(mode)
+    if voxel_m is not None:
+        tur = tur.with_voxel(voxel_m if voxel_m > 0 else None)
     settings = StoreSettings(
-        n_yaw=opts.get("yaw_buckets", 20),
-        n_pitch=opts.get("pitch_buckets", 10),
-        views_per_bucket=opts.get("views_per_bucket", 1),
-        tur=tur,
+        n_yaw=yaw_buckets, n_pitch=pitch_buckets, views_per_bucket=views_per_bucket, tur=tur
     )
     return ViewStoreConfig(
         recordings=tuple(Path(r) for r in recordings),
-        store_dir=opts.get("store_dir"),
+        store_dir=store_dir,
         objects=tuple(objects) if objects else None,
         settings=settings,
-        rebuild=bool(opts.get("rebuild", False)),
-        verify_content=bool(opts.get("verify", False)),
-        progress=bool(opts.get("progress", True)),
+        rebuild=rebuild,
+        verify_content=verify,
+        progress=progress,
     )
 
 
