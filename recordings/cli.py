@@ -23,7 +23,7 @@ from typing import Any, ParamSpec, TypeVar
 import click
 
 from recordings.cli_import import import_cmd
-from recordings.cliutil import verbose_option
+from recordings.cliutil import cli_errors, verbose_option
 from recordings.errors import RecordingError, WriterError
 
 __version__ = "0.1.0"
@@ -32,13 +32,10 @@ P = ParamSpec("P")
 R = TypeVar("R")
 
 EXIT_DAMAGED = 1
-EXIT_BAD_INPUT = 2
 
 
-class BadInput(click.ClickException):
-    """A message for bad input: exit status 2."""
-
-    exit_code = EXIT_BAD_INPUT
+def _is_bad_input(exc: BaseException) -> bool:
+    return isinstance(exc, RecordingError) and not isinstance(exc, WriterError)
 
 
 def _user_errors(func: Callable[P, R]) -> Callable[P, R]:
@@ -46,15 +43,8 @@ def _user_errors(func: Callable[P, R]) -> Callable[P, R]:
 
     @functools.wraps(func)
     def wrapper(*args: P.args, **kwargs: P.kwargs) -> R:
-        try:
+        with cli_errors((RecordingError,), _is_bad_input):
             return func(*args, **kwargs)
-        except WriterError as exc:
-            raise click.ClickException(str(exc)) from exc
-        except RecordingError as exc:
-            raise BadInput(str(exc)) from exc
-        except OSError as exc:
-            where = f"{exc.filename}: " if exc.filename else ""
-            raise click.ClickException(f"{where}{exc.strerror or exc}") from exc
 
     return wrapper
 

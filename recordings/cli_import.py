@@ -17,11 +17,7 @@ from typing import Any
 
 import click
 
-EXIT_BAD_INPUT = 2
-
-
-class _BadInput(click.ClickException):
-    exit_code = EXIT_BAD_INPUT
+from recordings.cliutil import EXIT_BAD_INPUT, cli_errors
 
 
 def _doc(res: Any) -> dict[str, Any]:
@@ -93,16 +89,13 @@ def import_cmd(*, source: Path, out_root: Path, object_name: str | None, frame: 
         if bars:
             bars[0].update(1)
 
+    def bad_input(exc: BaseException) -> bool:
+        return isinstance(exc, RecordingError) and not isinstance(exc, WriterError)
+
     try:
-        res = import_release(source, out_root, object_name=object_name, frame=frame,
-                             fsync=fsync, on_start=on_start, on_file=on_file)
-    except WriterError as exc:
-        raise click.ClickException(str(exc)) from exc
-    except RecordingError as exc:
-        raise _BadInput(str(exc)) from exc
-    except OSError as exc:
-        where = f"{exc.filename}: " if exc.filename else ""
-        raise click.ClickException(f"{where}{exc.strerror or exc}") from exc
+        with cli_errors((RecordingError,), bad_input):
+            res = import_release(source, out_root, object_name=object_name, frame=frame,
+                                 fsync=fsync, on_start=on_start, on_file=on_file)
     finally:
         for b in bars:
             b.close()

@@ -15,17 +15,14 @@ from typing import Any
 
 import click
 
+from recordings import cliutil
+from recordings.cliutil import EXIT_BAD_INPUT, EXIT_FAILED
+from recordings.cliutil import BadInput as InputError
 from recordings.errors import RecordingError, WriterError
 from trainer.errors import ConfigError, DataError, TrainerError
 
-EXIT_BAD_INPUT = 2
-EXIT_FAILED = 1
-
-
-class InputError(click.ClickException):
-    """A message for bad input: exit status 2."""
-
-    exit_code = EXIT_BAD_INPUT
+__all__ = ["EXIT_BAD_INPUT", "EXIT_FAILED", "FiniteFloat", "InputError", "as_click",
+           "is_bad_input", "user_errors"]
 
 
 def is_bad_input(exc: BaseException) -> bool:
@@ -38,20 +35,14 @@ def as_click(
     exc: TrainerError | RecordingError | OSError, prefix: str = ""
 ) -> click.ClickException:
     """The click exception (message and exit status) for ``exc``."""
-    if isinstance(exc, OSError):
-        where = f"{exc.filename}: " if exc.filename else ""
-        return click.ClickException(f"{prefix}{where}{exc.strerror or exc}")
-    cls = InputError if is_bad_input(exc) else click.ClickException
-    return cls(f"{prefix}{exc}")
+    return cliutil.as_click(exc, is_bad_input, prefix)
 
 
 @contextmanager
 def user_errors(prefix: str = "") -> Iterator[None]:
     """Trainer and recording errors (and OS errors) become one-line CLI errors."""
-    try:
+    with cliutil.cli_errors((TrainerError, RecordingError), is_bad_input, prefix):
         yield
-    except (TrainerError, RecordingError, OSError) as exc:
-        raise as_click(exc, prefix) from exc
 
 
 class FiniteFloat(click.ParamType):
