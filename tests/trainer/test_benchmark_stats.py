@@ -17,6 +17,7 @@ from trainer.benchmark.split import (
 )
 from trainer.benchmark.stats import bootstrap_weights, mean_interval, ratio_interval
 from trainer.errors import ConfigError
+from trainer.policy.baselines import BestFixedBaseline
 from trainer.policy.dataset import StateSet
 from trainer.policy.geometry import angle_matrix_deg
 
@@ -124,6 +125,27 @@ def test_lookup_is_mean_reward_of_bucket_and_action() -> None:
     # leaving object 1 out: bucket 0 only has object 0's state
     t_loo, _ = PoseTable.fit(st, np.where(st.mask, st.rewards, np.nan)).lookup(leave_out=1)
     assert t_loo[0, 1] == pytest.approx(1.0) and t_loo[0, 2] == pytest.approx(3.0)
+
+
+def test_best_fixed_ranks_actions_never_seen_in_training_last() -> None:
+    """The benchmark's best fixed action and the evaluation's baseline choose alike,
+    also where the best allowed actions were never allowed in training."""
+    train = _states(np.array([[np.nan, 1.0, 3.0, np.nan],
+                              [np.nan, 2.0, -1.0, np.nan]]),
+                    np.array([0, 1]), np.array([0, 0]))
+    method = BestFixedMethod().fit(train)
+    assert method.marginal is not None and np.isfinite(method.marginal).all()
+    np.testing.assert_allclose(method.marginal[[1, 2]], [1.5, 1.0])
+    assert method.marginal[0] < 1.0 and method.marginal[3] < 1.0
+    baseline = BestFixedBaseline((np.nan, 1.5, 1.0, np.nan))
+    # test states: action 1 masked in the second, actions 1 and 2 in the third
+    test = _states(np.array([[0.0, 1.0, 2.0, 3.0],
+                             [0.0, np.nan, 2.0, 3.0],
+                             [0.0, np.nan, np.nan, 3.0]]),
+                   np.array([0, 1, 2]), np.array([0, 0, 0]))
+    for scores in (method.scores(test), baseline.scores(test)):
+        chosen = np.where(test.mask, scores, -np.inf).argmax(axis=1)
+        np.testing.assert_array_equal(chosen, [1, 2, 0])
 
 
 def test_score_table_reference_values() -> None:

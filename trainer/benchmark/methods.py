@@ -108,15 +108,23 @@ class LookupMethod:
 
 @dataclass
 class BestFixedMethod:
-    """The action of highest mean training reward (the next allowed one where masked)."""
+    """The action of highest mean training reward (the next allowed one where masked).
+
+    ``marginal`` is each action's mean training reward; an action never allowed in
+    training ranks below every other (as in
+    :class:`trainer.policy.baselines.BestFixedBaseline`, whose choices it shares), with a
+    finite score one below the lowest mean so that the score tables stay finite."""
 
     name: str = "best fixed action"
     privileged: bool = False
     marginal: NDArray[np.float64] | None = None
 
     def fit(self, states: StateSet) -> BestFixedMethod:
-        self.marginal = PoseTable.fit(states, np.where(states.mask, states.rewards, np.nan)
-                                      ).lookup()[1]
+        t = PoseTable.fit(states, np.where(states.mask, states.rewards, np.nan))
+        sums, counts = t.sums.sum(axis=(0, 1)), t.counts.sum(axis=(0, 1))
+        mean = np.where(counts > 0, sums / np.maximum(counts, 1), np.nan)
+        floor = float(np.nanmin(mean)) - 1.0 if np.isfinite(mean).any() else 0.0
+        self.marginal = np.where(np.isfinite(mean), mean, floor)
         return self
 
     def scores(self, states: StateSet) -> NDArray[np.float64]:
