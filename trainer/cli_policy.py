@@ -1,7 +1,8 @@
-"""``nbv-train`` subcommands: policy (``train``, ``eval``, ``predict``).
+"""``nbv-train`` subcommands: policy (``train``, ``eval``, ``predict``) and model files
+(``info``, ``export-model``).
 
-A thin click layer over :mod:`trainer.policy.train`, :mod:`trainer.policy.evaluate`
-and :mod:`trainer.policy.predict`.
+A thin click layer over :mod:`trainer.policy.train`, :mod:`trainer.policy.evaluate`,
+:mod:`trainer.policy.predict` and :mod:`trainer.pretrained`.
 """
 
 from __future__ import annotations
@@ -248,9 +249,35 @@ def eval_cmd(model: Path, as_json: bool, quiet: bool, **kw: Any) -> None:
 
 
 # ------------------------------------------------------------------------------ predict
+MODEL_HELP = ("Model file: a .npz from `nbv-train export-model` (the benchmark's default "
+              "policy) or a .pt checkpoint from `nbv-train train` (the paper's network). "
+              "Default: the model shipped with the package (trainer/pretrained/default.npz).")
+
+
+def _load_predictor(model: Path | None) -> tuple[Any, str]:
+    """(predictor, what to tell the user) for ``--model`` (None: the shipped model)."""
+    from trainer.pretrained.info import is_portable
+
+    if model is None:
+        from trainer.pretrained.predictor import TreePredictor
+        from trainer.pretrained.shipped import require_shipped_model
+
+        path = require_shipped_model()
+        p = TreePredictor.load(path)
+        return p, (f"no --model: using the shipped model {path} "
+                   f"({p.model.metadata.summary()})")
+    if is_portable(model):
+        from trainer.pretrained.predictor import TreePredictor
+
+        p = TreePredictor.load(model)
+        return p, f"model {model} ({p.model.metadata.summary()})"
+    from trainer.policy.predict import NbvPredictor
+
+    return NbvPredictor.load(model), ""
+
+
 @click.command("predict")
-@click.option("--model", type=click.Path(path_type=Path), required=True,
-              help="Checkpoint from `nbv-train train`.")
+@click.option("--model", type=click.Path(path_type=Path), default=None, help=MODEL_HELP)
 @click.option("--cloud", type=click.Path(path_type=Path), default=None,
               help="Initial view (.ply, .pcd or .npy, metres; its frame: --frame).")
 @click.option("--yaw", "yaw_ticks", type=FiniteFloat(), default=None,
@@ -267,30 +294,43 @@ def eval_cmd(model: Path, as_json: bool, quiet: bool, **kw: Any) -> None:
               help="Frame of --cloud: as captured (camera) or already in the object frame.")
 @click.option("--top-k", type=click.IntRange(min=1), default=5, show_default=True,
               help="How many ranked views to show.")
+@click.option("--explain", is_flag=True,
+              help="Also print what the model is (as `nbv-train info`), to stderr.")
 @click.option("--json", "as_json", is_flag=True, help="Print the prediction as JSON.")
-def predict_cmd(*, model: Path, cloud: Path | None, yaw_ticks: float | None,
+def predict_cmd(*, model: Path | None, cloud: Path | None, yaw_ticks: float | None,
                 pitch_ticks: float | None, recording: Path | None, capture_index: int | None,
-                frame: str, top_k: int, as_json: bool) -> None:
+                frame: str, top_k: int, explain: bool, as_json: bool) -> None:
     """Predict the next best view of an initial view.
 
     Prints the next best view as bucket, angles and motor ticks, with the top-k
-    alternatives and their predicted rewards.
+    alternatives and their values: predicted rewards for the paper network, scores
+    (higher is better; only their order means something) for a tree model. Without
+    --model, the shipped tree model is used (said on stderr).
 
     \b
     Examples:
+      nbv-train predict --cloud view.ply --yaw 2048 --pitch 1800
       nbv-train predict --model model.pt --cloud view.ply --yaw 2048 --pitch 1800
       nbv-train predict --model model.pt --recording recordings/mug/SESSION --capture 12
     """
     import numpy as np
 
     from trainer.cloudio import read_cloud
-    from trainer.policy.predict import NbvPredictor, read_capture
+    from trainer.policy.predict import read_capture
 
     if (cloud is None) == (recording is None):
         raise click.UsageError("give either --cloud (with --yaw and --pitch) or --recording "
                                "(with --capture)")
     with _user_errors():
-        predictor = NbvPredictor.load(model)
+        predictor, note = _load_predictor(model)
+        if note:
+            click.echo(note, err=True)
+        if explain:
+            from trainer.pretrained.info import model_info
+
+            path = model if model is not None else predictor.model.path
+            for line in model_info(path).lines:
+                click.echo(line, err=True)
         rig = None
         if cloud is not None:
             if yaw_ticks is None or pitch_ticks is None:
@@ -318,11 +358,14 @@ def predict_cmd(*, model: Path, cloud: Path | None, yaw_ticks: float | None,
                f"{pred.n_points} points; beta0 {list(pred.beta0)}, beta1 {list(pred.beta1)} "
                f"at radii {list(pred.radii_m)} m")
     b = pred.best
+    value = (f"predicted reward {b.predicted_value:.3f}" if pred.value_kind == "reward"
+             else f"score {b.predicted_value:.3f} (higher is better)")
     click.echo(f"next best view: bucket {b.action} (yaw {b.yaw_bucket}, pitch {b.pitch_bucket})"
                f" at yaw {b.yaw_deg:.1f} deg, pitch {b.pitch_deg:.1f} deg = ticks "
-               f"({b.yaw_ticks}, {b.pitch_ticks}); predicted reward {b.predicted_value:.3f}")
+               f"({b.yaw_ticks}, {b.pitch_ticks}); {value}")
+    head = "value" if pred.value_kind == "reward" else "score"
     click.echo(f"{'rank':>4} {'bucket':>6} {'yaw,pitch':>9} {'yaw deg':>8} {'pitch deg':>9} "
-               f"{'ticks':>12} {'value':>9}")
+               f"{'ticks':>12} {head:>9}")
     for i, c in enumerate(pred.ranked, 1):
         ticks = f"{c.yaw_ticks},{c.pitch_ticks}"
         click.echo(f"{i:>4} {c.action:>6} {f'{c.yaw_bucket},{c.pitch_bucket}':>9} "
@@ -330,8 +373,71 @@ def predict_cmd(*, model: Path, cloud: Path | None, yaw_ticks: float | None,
                    f"{c.predicted_value:>9.3f}")
 
 
+# ------------------------------------------------------------------------------ model files
+@click.command("info")
+@click.argument("model", type=click.Path(path_type=Path))
+@click.option("--json", "as_json", is_flag=True, help="Print the description as JSON.")
+def info_cmd(model: Path, as_json: bool) -> None:
+    """Describe a model file: a .npz tree model (its training config, data version,
+    validation figures and provenance) or a .pt paper-network checkpoint.
+
+    \b
+    Examples:
+      nbv-train info trainer/pretrained/default.npz
+      nbv-train info model.pt --json
+    """
+    from trainer.pretrained.info import model_info
+
+    with _user_errors():
+        info = model_info(model)
+    if as_json:
+        click.echo(info.to_json())
+        return
+    for line in info.lines:
+        click.echo(line)
+
+
+@click.command("export-model")
+@click.argument("bundle", type=click.Path(path_type=Path))
+@click.option("-o", "--out", type=click.Path(dir_okay=False, path_type=Path), required=True,
+              help="The model file to write (.npz).")
+@click.option("--results", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="The bench run's results.json, for the validation figures and the "
+                   "objects' families [BENCH/report/results.json beside the bundle].")
+@click.option("--size", "bench_size", default=None,
+              help="The bench size the run had [its nbv-bench-size stamp].")
+@click.option("--overwrite", is_flag=True, help="Replace an existing --out.")
+def export_model_cmd(bundle: Path, out: Path, results: Path | None, bench_size: str | None,
+                     overwrite: bool) -> None:
+    """Write the portable model file (no pickle) of a benchmark run's default policy.
+
+    BUNDLE is the run's report/models/bundle.pkl (or that directory). The file holds the
+    trees (checked against sklearn's predictions), the grid, the feature settings, the
+    training objects and families, the validation figures and the git commit.
+
+    \b
+    Example:
+      nbv-train export-model bench-out/report/models/bundle.pkl -o model.npz
+    """
+    from trainer.pretrained.export import export_bundle
+
+    if out.exists() and not overwrite:
+        raise click.BadParameter(f"{out} exists (give --overwrite to replace it)",
+                                 param_hint="-o/--out")
+    with _user_errors():
+        res = export_bundle(bundle, out, results=results, bench_size=bench_size)
+    m = res.metadata
+    click.echo(f"wrote {res.path} ({res.size_bytes / 1e6:.2f} MB): {m.summary()}; "
+               f"{sum(c.n_trees for c in m.members)} trees; max |trees - sklearn| "
+               f"{res.max_abs_diff:.1e} on the check rows")
+    if m.validation is None:
+        click.echo("note: no results.json: the file has no validation figures", err=True)
+
+
 def register(group: click.Group) -> None:
-    """Add ``train``, ``eval`` and ``predict`` to ``group``."""
+    """Add ``train``, ``eval``, ``predict``, ``info`` and ``export-model`` to ``group``."""
     group.add_command(train_cmd)
     group.add_command(eval_cmd)
     group.add_command(predict_cmd)
+    group.add_command(info_cmd)
+    group.add_command(export_model_cmd)

@@ -20,17 +20,17 @@ import math
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any, Literal, Protocol
+from typing import TYPE_CHECKING, Any, Literal, Protocol
 
 import numpy as np
-import torch
 from numpy.typing import NDArray
 
 from recordings.rig import RigGeometry, transform_points
 from trainer.errors import ConfigError, DataError
-from trainer.policy.checkpoint import Checkpoint
 from trainer.policy.dataset import encode
-from trainer.policy.network import masked_topk
+
+if TYPE_CHECKING:  # torch is imported when a network is loaded, not for the records here
+    from trainer.policy.checkpoint import Checkpoint
 
 
 class BettiLike(Protocol):
@@ -65,7 +65,13 @@ class ActionChoice:
     pitch_deg: float
     yaw_ticks: int  # motor ticks of the bucket centre
     pitch_ticks: int
-    predicted_value: float  # predicted reward V(initial U view) - V(initial)
+    # the paper network: predicted reward V(initial U view) - V(initial); the tree
+    # policy: its score (per-state standardised, only the ranking means something)
+    predicted_value: float
+
+
+#: What :attr:`ActionChoice.predicted_value` is.
+ValueKind = Literal["reward", "score"]
 
 
 @dataclass(frozen=True)
@@ -80,6 +86,8 @@ class NbvPrediction:
     beta0: tuple[int, ...]
     beta1: tuple[int, ...]
     n_points: int
+    value_kind: ValueKind = "reward"
+    model: str = ""  # the model file used
 
     @property
     def best(self) -> ActionChoice:
@@ -95,6 +103,42 @@ class NbvPrediction:
         return json.dumps(d, indent=1)
 
 
+def prepare_view(
+    points_m: NDArray[np.floating[Any]],
+    yaw_ticks: float,
+    pitch_ticks: float,
+    *,
+    rig: RigGeometry,
+    voxel_m: float | None,
+    frame: Frame = "camera",
+) -> NDArray[np.float64]:
+    """A single view as the views of the tables were prepared: moved into the object
+    frame with the kinematic transform of ``rig`` at this pose (``frame="camera"``) and
+    voxel-filtered at ``voxel_m`` (grid anchored in the object frame; None: no filter)."""
+    pts = np.asarray(points_m, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise DataError(f"points_m must be (N, 3), got shape {pts.shape}")
+    if not np.isfinite(pts).all():
+        raise DataError("points_m has non-finite coordinates")
+    if frame == "camera":
+        pts = transform_points(rig.object_from_camera(yaw_ticks, pitch_ticks), pts)
+    elif frame != "object":
+        raise ConfigError(f"frame must be 'camera' or 'object', got {frame!r}")
+    if voxel_m is not None and pts.shape[0] > 0:
+        from trainer.tur.union import voxel_filter
+
+        pts = voxel_filter(pts, voxel_m).astype(np.float64)
+    return pts
+
+
+def choice_of(grid: Any, action: int, value: float) -> ActionChoice:
+    """The :class:`ActionChoice` of ``action`` on ``grid`` (an ActionGrid)."""
+    yi, pj = grid.split(action)
+    yaw, pitch = grid.centre_angles_rad(action)
+    yt, pt = grid.centre_ticks(action)
+    return ActionChoice(action, yi, pj, math.degrees(yaw), math.degrees(pitch), yt, pt, value)
+
+
 class NbvPredictor:
     """A loaded policy that maps an initial view to its next best views."""
 
@@ -107,6 +151,8 @@ class NbvPredictor:
 
     @classmethod
     def load(cls, path: Path, betti_fn: BettiFn | None = None) -> NbvPredictor:
+        from trainer.policy.checkpoint import Checkpoint
+
         return cls(Checkpoint.load(path), betti_fn)
 
     @property
@@ -124,23 +170,10 @@ class NbvPredictor:
         rig: RigGeometry | None = None,
     ) -> NDArray[np.float64]:
         """The initial view as the table's views were prepared: object frame (kinematic
-        transform of ``rig``, default the model's, at this pose) and voxel filter."""
-        pts = np.asarray(points_m, dtype=np.float64)
-        if pts.ndim != 2 or pts.shape[1] != 3:
-            raise DataError(f"points_m must be (N, 3), got shape {pts.shape}")
-        if not np.isfinite(pts).all():
-            raise DataError("points_m has non-finite coordinates")
-        if frame == "camera":
-            T = (rig or self.grid.rig).object_from_camera(yaw_ticks, pitch_ticks)
-            pts = transform_points(T, pts)
-        elif frame != "object":
-            raise ConfigError(f"frame must be 'camera' or 'object', got {frame!r}")
-        voxel = self.checkpoint.view_voxel_m
-        if voxel is not None and pts.shape[0] > 0:
-            from trainer.tur.union import voxel_filter
-
-            pts = voxel_filter(pts, voxel).astype(np.float64)
-        return pts
+        transform of ``rig``, default the model's, at this pose) and voxel filter
+        (:func:`prepare_view`)."""
+        return prepare_view(points_m, yaw_ticks, pitch_ticks, rig=rig or self.grid.rig,
+                            voxel_m=self.checkpoint.view_voxel_m, frame=frame)
 
     def predict(
         self,
@@ -191,6 +224,8 @@ class NbvPredictor:
         pitch = np.array([pitch_c], dtype=np.float64)
         x = encode(betti, yaw, pitch, grid=self.grid, cfg=self.config.observation,
                    norm=self.checkpoint.normalisation)
+        import torch
+
         with torch.inference_mode():
             v = self.net(torch.from_numpy(x))[0].numpy().astype(np.float64)
         return np.asarray(v * self.checkpoint.normalisation.reward_scale)
@@ -225,6 +260,10 @@ class NbvPredictor:
             mask[initial] = False
         if not mask.any():
             raise ConfigError("no allowed action to choose from")
+        import torch
+
+        from trainer.policy.network import masked_topk
+
         vals, idx = masked_topk(torch.from_numpy(v), torch.from_numpy(mask), top_k)
         ranked = tuple(
             self.choice(int(a), float(val))
@@ -243,12 +282,7 @@ class NbvPredictor:
         )
 
     def choice(self, action: int, value: float) -> ActionChoice:
-        yi, pj = self.grid.split(action)
-        yaw, pitch = self.grid.centre_angles_rad(action)
-        yt, pt = self.grid.centre_ticks(action)
-        return ActionChoice(
-            action, yi, pj, math.degrees(yaw), math.degrees(pitch), yt, pt, value
-        )
+        return choice_of(self.grid, action, value)
 
 
 # --------------------------------------------------------------------------- inputs
