@@ -21,12 +21,12 @@ F = TypeVar("F", bound=Callable[..., Any])
 
 def view_store_options(func: F) -> F:
     """Options that decide the view store's location and settings (their defaults are
-    :class:`~trainer.views.store.StoreSettings`' and :class:`~trainer.tur.config.TurConfig`'s)."""
-    from trainer.tur.config import TurConfig
-    from trainer.views.store import StoreSettings
+    :class:`~trainer.views.store.StoreSettings`' and :class:`~trainer.tur.config.TurConfig`'s,
+    read from their light ``defaults`` modules)."""
+    from trainer.tur import defaults as tur_defaults
+    from trainer.views import defaults as store_defaults
 
-    store, tur = StoreSettings(), TurConfig()
-    voxel = tur.union.voxel_size_m
+    voxel = tur_defaults.VOXEL_SIZE_M
     options = [
         click.option(
             "--store",
@@ -38,14 +38,14 @@ def view_store_options(func: F) -> F:
         click.option(
             "--views-per-bucket",
             type=click.IntRange(1, 64),
-            default=store.views_per_bucket,
+            default=store_defaults.VIEWS_PER_BUCKET,
             show_default=True,
             help="Captures kept per bucket (the nearest to its centre first).",
         ),
         click.option(
             "--mode",
             type=click.Choice(["global", "pairwise"]),
-            default=tur.multiview.mode,
+            default=tur_defaults.REGISTRATION_MODE,
             show_default=True,
             help="Registration: global (all views into one frame) or pairwise "
             "(the paper's: each view to the growing union).",
@@ -55,19 +55,19 @@ def view_store_options(func: F) -> F:
             type=FiniteFloat(0.0),
             default=None,
             help="Voxel filter of each registered view, metres; 0 = off "
-            f"[default: {voxel if voxel is not None else 0:g}].",
+            f"[default: {voxel:g}].",
         ),
         click.option(
             "--yaw-buckets",
             type=click.IntRange(1, 720),
-            default=store.n_yaw,
+            default=store_defaults.N_YAW,
             show_default=True,
             help="Yaw buckets (over the full turn).",
         ),
         click.option(
             "--pitch-buckets",
             type=click.IntRange(1, 360),
-            default=store.n_pitch,
+            default=store_defaults.N_PITCH,
             show_default=True,
             help="Pitch buckets (over the pitch limits).",
         ),

@@ -41,6 +41,7 @@ from numpy.typing import NDArray
 
 from recordings.rig import RigGeometry
 from trainer.errors import ConfigError
+from trainer.tur import defaults
 from trainer.tur.registration import (
     PreparedCloud,
     RegistrationConfig,
@@ -68,7 +69,7 @@ PAIRWISE_TARGETS = ("union", "previous")
 class MultiviewConfig:
     """How the views of one object are registered together."""
 
-    mode: str = "global"  # "global" | "pairwise"
+    mode: str = defaults.REGISTRATION_MODE  # "global" | "pairwise"
     global_method: str = "posegraph"  # "posegraph" | "reference"
     neighbours: int = 3  # posegraph: ICP edges to this many nearest views (per view)
     max_edge_angle_deg: float = 40.0  # posegraph: no edge between views further apart

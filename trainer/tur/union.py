@@ -27,8 +27,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from trainer.errors import ConfigError
+from trainer.tur import defaults
 
-DEFAULT_VOXEL_SIZE_M = 0.0005
+DEFAULT_VOXEL_SIZE_M = defaults.VOXEL_SIZE_M
 
 
 @dataclass(frozen=True)

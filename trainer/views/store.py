@@ -33,6 +33,7 @@ from trainer.actions import ActionGrid
 from trainer.errors import ConfigError, DataError, StoreError
 from trainer.tur.config import TurConfig
 from trainer.tur.multiview import MultiviewReport
+from trainer.views import defaults
 from trainer.views.buckets import Coverage
 
 log = logging.getLogger(__name__)
@@ -57,9 +58,9 @@ def default_store_dir(recordings: Sequence[Path]) -> Path:
 class StoreSettings:
     """The settings a store entry was built with (part of its content key)."""
 
-    n_yaw: int = 20
-    n_pitch: int = 10
-    views_per_bucket: int = 1
+    n_yaw: int = defaults.N_YAW
+    n_pitch: int = defaults.N_PITCH
+    views_per_bucket: int = defaults.VIEWS_PER_BUCKET
     min_points: int = 1
     tur: TurConfig = field(default_factory=TurConfig)
 
