@@ -1,6 +1,6 @@
 """Capture daemon benchmark on the emulated rig: throughput, own overhead, steady memory.
 
-Runs the real sampling loop (:class:`daemon.session.CaptureSession`) in this process
+Runs the real sampling loop (:class:`daemon.session.loop.CaptureSession`) in this process
 against the emulated rig (dynamixel-sdk driving the motor emulator process on a pty, and
 the simulated D415 rendering a catalogue object), with the real MCAP writer.
 
@@ -34,17 +34,16 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from daemon.camera.config import load_camera_config  # noqa: E402
-from daemon.motors.config import load_rig_config  # noqa: E402
-from daemon.rig import Rig, geometry_from_motor_config  # noqa: E402
-from daemon.schedule import ScheduleKind  # noqa: E402
-from daemon.session import (  # noqa: E402
-    CaptureSession,
-    CaptureWriter,
-    SessionConfig,
-    default_writer_factory,
+from daemon.cli_object import ObjectChoice  # noqa: E402
+from daemon.running import (  # noqa: E402
+    RigOptions,
+    prepare_rig,
+    running_capture,
+    session_config,
 )
-from daemon.sim.rig import SimRig  # noqa: E402
+from daemon.schedule import ScheduleKind  # noqa: E402
+from daemon.session.config import SessionConfig  # noqa: E402
+from daemon.session.writer import CaptureWriter, default_writer_factory  # noqa: E402
 from recordings.types import Capture, SessionMeta  # noqa: E402
 
 OVERHEAD_TARGET_S = 0.030
@@ -112,26 +111,28 @@ def main() -> int:
     width = args.width or (320 if args.quick else 1280)
     height = args.height or (180 if args.quick else 720)
 
-    motors = load_rig_config()
-    cam = load_camera_config()
+    # the daemon's own wiring (locks, signal handlers, the emulated rig with the object
+    # mounted as `nbv-capture run --sim` mounts it), at the bench's frame size
+    prepared = prepare_rig(RigOptions(
+        choice=ObjectChoice(args.object, None, None, False, "random"), seed=1, sim=True,
+        sim_speed=args.sim_speed))
+    cam = prepared.camera_cfg
     cam = dataclasses.replace(cam, stream=dataclasses.replace(cam.stream, width=width,
                                                               height=height))
-    geometry = geometry_from_motor_config(motors)
+    prepared = dataclasses.replace(prepared, camera_cfg=cam)
     probe = Probe(rss_every=max(1, n // 40))
     tmp = tempfile.TemporaryDirectory(prefix="capture-bench-")
     out = args.out or Path(tmp.name)
     print(f"capture bench: {n} captures of {args.object!r} at {width}x{height}, sim speed "
           f"{args.sim_speed:g}, fsync {'off' if args.no_fsync else 'on'}, writes "
           f"{'inline' if args.no_pipeline else 'pipelined'}, out {out}")
-    with SimRig(motors, cam, geometry, args.object, sim_speed=args.sim_speed) as sim:
-        rig = Rig(sim.bus, sim.camera_factory(), camera_factory=sim.camera_factory)
-        cfg = SessionConfig(object_name=args.object, out_dir=out, poses=n, seed=1,
-                            schedule=ScheduleKind.UNIFORM, fsync=not args.no_fsync,
-                            pipeline_writes=not args.no_pipeline, status_interval_s=1.0)
-        session = CaptureSession(cfg, rig, geometry, run_dir=out / "run",
-                                 writer_factory=writer_factory(probe))
+    cfg = session_config(prepared, out, poses=n, schedule=ScheduleKind.UNIFORM,
+                         fsync=not args.no_fsync, pipeline_writes=not args.no_pipeline,
+                         status_interval_s=1.0)
+    with running_capture(prepared, cfg, lock_dir=out / ".locks", run_dir=out / "run",
+                         writer_factory=writer_factory(probe)) as capture:
         t0 = time.perf_counter()
-        result = session.run()
+        result = capture.session.run()
         wall = time.perf_counter() - t0
     if result.completed != n:
         print(f"FAILED: only {result.completed}/{n} captures ({result.reason})")

@@ -257,36 +257,38 @@ class HookBus:
         self.close()
 
 
-def small_camera_config() -> Any:
-    from daemon.camera.config import CaptureConfig, load_camera_config
-
-    base = load_camera_config()
-    return dataclasses.replace(
-        base, stream=dataclasses.replace(base.stream, width=320, height=180),
-        capture=CaptureConfig(warmup_frames=0, settle_frames=0, frame_timeout_ms=50,
-                              frame_retries=1, reconnect_budget=1, reconnect_wait_s=0.1))
-
-
+@contextlib.contextmanager
 def build(root: Path, *, poses: int, sim_speed: float = 200.0, motors: Any = None,
-          hooks: dict[int, Callable[[], None]] | None = None, stop: Any = None,
-          max_fail: int = 4, writer_factory: Any = None) -> tuple[Any, Any]:
-    from daemon.motors.config import load_rig_config
-    from daemon.rig import Rig, geometry_from_motor_config
-    from daemon.session import CaptureSession, SessionConfig, default_writer_factory
-    from daemon.sim.rig import SimRig
+          hooks: dict[int, Callable[[], None]] | None = None, max_fail: int = 4,
+          writer_factory: Any = None) -> Iterator[tuple[Any, Any]]:
+    """A small session under ``root`` wired as the daemon wires it
+    (:func:`daemon.running.running_capture`: locks, signal handlers, the emulated rig),
+    the bus wrapped in a :class:`HookBus`: yields (the SimRig, the CaptureSession)."""
+    from daemon.cli_object import ObjectChoice
+    from daemon.running import (
+        RigOptions,
+        prepare_rig,
+        running_capture,
+        session_config,
+        session_geometry,
+    )
 
-    mc = motors or load_rig_config()
-    geometry = geometry_from_motor_config(mc)
-    sim = SimRig(mc, small_camera_config(), geometry, OBJECT, sim_speed=sim_speed,
-                 seed=1).start()
-    bus = HookBus(sim.bus, hooks or {})
-    rig = Rig(bus, sim.camera_factory(), camera_factory=sim.camera_factory)
-    cfg = SessionConfig(object_name=OBJECT, out_dir=root / "out", poses=poses, seed=SEED,
-                        max_consecutive_failures=max_fail, status_interval_s=0.0, fsync=False,
-                        captures_per_segment=4)
-    session = CaptureSession(cfg, rig, geometry, stop=stop, run_dir=root / "run",
-                             writer_factory=writer_factory or default_writer_factory)
-    return sim, session
+    camera = root / "camera.toml"
+    camera.write_text(SMALL_CAMERA)
+    prepared = prepare_rig(RigOptions(choice=ObjectChoice(OBJECT, None, None, False, "random"),
+                                      seed=SEED, camera_config=camera, sim=True,
+                                      sim_speed=sim_speed))
+    if motors is not None:
+        prepared = dataclasses.replace(prepared, motor_cfg=motors,
+                                       geometry=session_geometry(motors, prepared.camera_cfg))
+    cfg = session_config(prepared, root / "out", poses=poses,
+                         max_consecutive_failures=max_fail, status_interval_s=0.0,
+                         fsync=False, captures_per_segment=4)
+    with running_capture(prepared, cfg, lock_dir=root / "locks", run_dir=root / "run",
+                         writer_factory=writer_factory) as capture:
+        rig = capture.running.rig
+        rig.bus = HookBus(rig.bus, hooks or {})
+        yield capture.running.sim_rig, capture.session
 
 
 class HungError(Exception):
@@ -330,11 +332,8 @@ def run_inproc(case: Case, body: Callable[[Path], str], work: Path,
 
 
 def resume_and_check(root: Path, poses: int) -> str:
-    sim, session = build(root, poses=poses)
-    try:
+    with build(root, poses=poses) as (_, session):
         result = session.run()
-    finally:
-        sim.close()
     if result.state.value != "done":
         return f"resume ended {result.state.value}: {result.reason}"
     return check_session(session.cfg.session_dir, poses)
@@ -342,7 +341,7 @@ def resume_and_check(root: Path, poses: int) -> str:
 
 # ===================================================================== SIGTERM
 def sigterm_cases(work: Path, n: int, rng: random.Random) -> Iterator[Case]:
-    from daemon.session import StopRequest, default_writer_factory, install_signal_handlers
+    from daemon.session.writer import default_writer_factory
 
     poses = 8
     kinds = [("mid-move", 1), ("mid-write", 1), ("mid-move", 2), ("mid-write", 2)]
@@ -357,8 +356,6 @@ def sigterm_cases(work: Path, n: int, rng: random.Random) -> Iterator[Case]:
 
         def body(root: Path, where: str = where, at: int = at,
                  n_signals: int = n_signals) -> str:
-            stop = StopRequest()
-            restore = install_signal_handlers(stop)
             hooks: dict[int, Callable[[], None]] = {}
             factory = None
             if where == "mid-move":
@@ -377,15 +374,10 @@ def sigterm_cases(work: Path, n: int, rng: random.Random) -> Iterator[Case]:
                         self.inner.close()
 
                 factory = SignallingWriter
-            try:
-                sim, session = build(root, poses=poses, sim_speed=20.0, hooks=hooks,
-                                     stop=stop, writer_factory=factory)
-                try:
-                    result = session.run()
-                finally:
-                    sim.close()
-            finally:
-                restore()
+            # the signals go to the handlers the daemon's wiring installs
+            with build(root, poses=poses, sim_speed=20.0, hooks=hooks,
+                       writer_factory=factory) as (_, session):
+                result = session.run()
             want = 0 if n_signals == 1 else 130
             if result.exit_code != want:
                 return f"exit code {result.exit_code}, expected {want} ({result.reason})"
@@ -438,13 +430,10 @@ def serial_cases(work: Path, quick: bool) -> Iterator[Case]:
                 kw = dict(spec)
                 emu.inject(2, kw.pop("fault"), **kw)
 
-            sim, session = build(root, poses=poses, motors=motors, hooks={2: inject},
-                                 max_fail=2)
-            holder["sim"] = sim
-            try:
+            with build(root, poses=poses, motors=motors, hooks={2: inject},
+                       max_fail=2) as (sim, session):
+                holder["sim"] = sim
                 result = session.run()
-            finally:
-                sim.close()
             sdir = session.cfg.session_dir
             state = result.state.value
             if expect == "survive":
@@ -501,12 +490,9 @@ def camera_cases(work: Path) -> Iterator[Case]:
                     sim.camera_factory = dead
                     session.rig._camera_factory = dead
 
-            sim, session = build(root, poses=poses, hooks={2: inject}, max_fail=2)
-            holder["sim"] = sim
-            try:
+            with build(root, poses=poses, hooks={2: inject}, max_fail=2) as (sim, session):
+                holder["sim"] = sim
                 result = session.run()
-            finally:
-                sim.close()
             state = result.state.value
             if expect == "survive":
                 if state != "done":

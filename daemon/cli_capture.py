@@ -1,8 +1,8 @@
 """``nbv-capture`` subcommands: capture (``run``, ``status``).
 
-A thin click layer over :mod:`daemon.session` (the loop), :mod:`daemon.rig` (the
-devices), :mod:`daemon.sim.rig` (``--sim``), :mod:`daemon.lock`, :mod:`daemon.notify` and
-:mod:`daemon.status`.
+A thin click layer over :func:`daemon.running.running_capture` (the locks, signals,
+devices, ``--sim`` and the session loop of :mod:`daemon.session.loop`, built once for
+every user) and :mod:`daemon.status`.
 
 Exit codes of ``run``: 0 the planned count is reached, or stopped by SIGTERM/SIGINT
 (resumable); 1 a run-time failure (too many consecutive failed poses, a device that
@@ -14,7 +14,6 @@ session or the rig; 130 aborted by a repeated signal (the files are still readab
 
 from __future__ import annotations
 
-import contextlib
 import json
 import logging
 import math
@@ -40,7 +39,6 @@ if TYPE_CHECKING:
     from daemon.live import LiveAddress, LivePublisher
     from daemon.schedule import ScheduleKind
     from daemon.status import StatusSnapshot
-    from recordings.types import SessionMeta
 
 __all__ = ["DEFAULT_SIM_SPEED", "register", "session_geometry"]
 
@@ -266,15 +264,8 @@ def _run(*, choice: ObjectChoice, poses: int, seed: int | None, out: Path,
          lock_dir: Path | None, progress: bool, fsync: bool,
          foxglove: LiveAddress | None = None) -> int:
     from daemon.lock import LockHeldError
-    from daemon.running import RigOptions, prepare_rig, running_rig
-    from daemon.session import (
-        CaptureSession,
-        CaptureWriter,
-        SessionConfig,
-        SessionMismatchError,
-        WriterFactory,
-        default_writer_factory,
-    )
+    from daemon.running import RigOptions, prepare_rig, running_capture, session_config
+    from daemon.session.resume import SessionMismatchError
     from daemon.status import runtime_dir as default_runtime_dir
 
     prepared = prepare_rig(
@@ -284,41 +275,24 @@ def _run(*, choice: ObjectChoice, poses: int, seed: int | None, out: Path,
         note=lambda text: click.echo(f"note: {text}", err=True))
     object_name = choice.name
     try:
-        cfg = SessionConfig(
-            object_name=object_name, out_dir=out, poses=poses, seed=prepared.seed,
-            schedule=schedule, captures_per_segment=captures_per_segment,
-            max_consecutive_failures=max_consecutive_failures, fsync=fsync, progress=progress,
-            sim=sim, attachments=prepared.attachments, extra=prepared.extra,
-        )
+        cfg = session_config(
+            prepared, out, poses=poses, schedule=schedule,
+            captures_per_segment=captures_per_segment,
+            max_consecutive_failures=max_consecutive_failures, fsync=fsync, progress=progress)
     except ValueError as exc:
         raise click.UsageError(str(exc)) from exc
     try:
-        with running_rig(prepared, lock_dir=lock_dir if lock_dir is not None else out / ".locks",
-                         session_dirs=[cfg.session_dir]) as running, \
-                contextlib.ExitStack() as stack:
-            run_dir = runtime_dir if runtime_dir is not None else default_runtime_dir()
-            writer_factory: WriterFactory = default_writer_factory
-            live = start_live_view(foxglove, f"nbv-capture {object_name}")
-            if live is not None:
-                stack.callback(live.close)
-                publisher = live
-
-                def writer_factory(session_dir: Path, meta: SessionMeta,
-                                   scfg: SessionConfig) -> CaptureWriter:
-                    inner = default_writer_factory(session_dir, meta, scfg)
-                    return publisher.wrap_writer(inner, meta)
-
-            session = CaptureSession(cfg, running.rig, prepared.geometry,
-                                     notifier=running.notifier, stop=running.stop,
-                                     run_dir=run_dir, writer_factory=writer_factory)
-            if live is not None:
-                live.set_status_source(lambda: json.loads(session.snapshot.to_json()))
+        with running_capture(
+                prepared, cfg, lock_dir=lock_dir if lock_dir is not None else out / ".locks",
+                run_dir=runtime_dir if runtime_dir is not None else default_runtime_dir(),
+                live_view=lambda: start_live_view(foxglove, f"nbv-capture {object_name}"),
+        ) as capture:
             log.info("event=start object=%s session=%s poses=%d seed=%d seed_source=%s "
                      "schedule=%s rig=%s mounting=%s pid=%d", object_name, cfg.session_dir,
                      poses, prepared.seed, prepared.seed_source, schedule.value,
                      prepared.rig_label, choice.mounting if sim else "-", os.getpid())
             try:
-                result = session.run()
+                result = capture.session.run()
             except SessionMismatchError as exc:
                 raise ConfigClickError(str(exc)) from exc
     except LockHeldError as exc:
@@ -423,7 +397,8 @@ def _object_sessions(dirs: list[Path], object_name: str) -> list[StatusSnapshot]
 def _snapshot_from_disk(session_dir: Path) -> StatusSnapshot:
     """A status snapshot computed from a recording (state DONE/STOPPED, no rate)."""
     from daemon.schedule import PoseSpace
-    from daemon.session import first_missing, scan_session
+    from daemon.session.loop import first_missing
+    from daemon.session.resume import scan_session
     from daemon.status import DaemonState, StatusSnapshot
 
     try:

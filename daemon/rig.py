@@ -5,7 +5,7 @@
 :meth:`Rig.connect` (open both devices, apply and verify the firmware settings, check
 that the camera delivers a frame), :meth:`Rig.view` (move to a goal, settle, grab a
 frame, with the camera retry/reconnect policy) and :meth:`Rig.park` / :meth:`Rig.close`.
-The capture loop (:mod:`daemon.session`) drives it index by index; a live next-best-view
+The capture loop (:mod:`daemon.session.loop`) drives it index by index; a live next-best-view
 loop can drive the same object one requested view at a time.
 
 Fault policy of one view:

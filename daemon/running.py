@@ -9,6 +9,12 @@ the :class:`~daemon.rig.Rig`. On the way out it closes the rig (park, torque off
 when the user of the context closed it already), stops the emulator, releases the locks
 and restores the signal handlers, in that order.
 
+:func:`running_capture` is the one way to a running capture session (``nbv-capture run``,
+``bench/capture_bench.py``, the fault matrix, the tests): :func:`running_rig` for the
+session of a :class:`~daemon.session.config.SessionConfig` (built from the prepared rig
+by :func:`session_config`), the live view, and the
+:class:`~daemon.session.loop.CaptureSession` on that rig.
+
 Session lock
     One writer per session, whatever the options: the lock of a session directory
     ``.../OBJECT/SESSION`` is the file ``.../OBJECT/.SESSION.lock`` next to it (derived from
@@ -22,12 +28,13 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import json
 import logging
 import re
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from daemon.cli_object import ObjectChoice, mount_object, resolve_seed
 from daemon.errors import ConfigError
@@ -35,15 +42,20 @@ from daemon.errors import ConfigError
 if TYPE_CHECKING:
     from daemon.camera.base import DepthCamera
     from daemon.camera.config import CameraConfig
+    from daemon.live import LivePublisher
     from daemon.lock import DeviceLock, FileLock
     from daemon.motors.base import MotorBus
     from daemon.motors.config import MotorRigConfig
     from daemon.notify import SdNotifier
     from daemon.rig import Rig
-    from daemon.session import StopRequest
+    from daemon.session.config import SessionConfig
+    from daemon.session.loop import CaptureSession
+    from daemon.session.stop import StopRequest
+    from daemon.session.writer import WriterFactory
     from daemon.sim.mounting import MountedObject
     from daemon.sim.rig import SimRig
     from recordings.rig import RigGeometry
+    from recordings.types import SessionMeta
 
 log = logging.getLogger("daemon.capture")
 
@@ -182,7 +194,7 @@ def running_rig(prepared: PreparedRig, *, lock_dir: Path,
     from daemon.lock import LockSet, rig_lock
     from daemon.notify import SdNotifier
     from daemon.rig import Rig, RigPolicy
-    from daemon.session import StopRequest, install_signal_handlers
+    from daemon.session.stop import StopRequest, install_signal_handlers
 
     opts = prepared.options
     locks: list[FileLock | DeviceLock] = [session_lock_for(d) for d in session_dirs]
@@ -233,3 +245,65 @@ def running_rig(prepared: PreparedRig, *, lock_dir: Path,
             sim_rig.close()
         restore_signals()
         notifier.close()
+
+
+@dataclass
+class RunningCapture:
+    """A capture session ready to run on a :class:`RunningRig`."""
+
+    running: RunningRig
+    session: CaptureSession
+    live: LivePublisher | None  # the live view of ``--foxglove``
+
+
+def session_config(prepared: PreparedRig, out_dir: Path, **options: Any) -> SessionConfig:
+    """The session of ``prepared``'s object, seed (resolved), rig kind, firmware
+    attachments and metadata under ``out_dir``; ``options``: the other fields of
+    :class:`~daemon.session.config.SessionConfig` (poses, schedule, ...). Raises
+    :class:`~daemon.session.config.SessionConfigError` for an option out of range."""
+    from daemon.session.config import SessionConfig
+
+    return SessionConfig(object_name=prepared.object_name, out_dir=out_dir,
+                         seed=prepared.seed, sim=prepared.options.sim,
+                         attachments=prepared.attachments, extra=prepared.extra, **options)
+
+
+@contextlib.contextmanager
+def running_capture(prepared: PreparedRig, cfg: SessionConfig, *, lock_dir: Path,
+                    run_dir: Path | None = None, writer_factory: WriterFactory | None = None,
+                    live_view: Callable[[], LivePublisher | None] | None = None,
+                    ) -> Iterator[RunningCapture]:
+    """:func:`running_rig` with the lock of ``cfg``'s session, and the
+    :class:`~daemon.session.loop.CaptureSession` on its rig (not run yet: the user calls
+    ``session.run()``), its status file in ``run_dir`` (none without).
+
+    ``writer_factory`` (default: the MCAP writer) makes the session's writer;
+    ``live_view``, called once the locks are held and the rig is built, starts the live
+    view (or returns None): every capture written is then published on it, with the
+    session's status, and it is closed on the way out, before the rig."""
+    from daemon.session.loop import CaptureSession
+    from daemon.session.writer import default_writer_factory
+
+    factory = writer_factory if writer_factory is not None else default_writer_factory
+    with running_rig(prepared, lock_dir=lock_dir, session_dirs=[cfg.session_dir]) as running, \
+            contextlib.ExitStack() as stack:
+        live = live_view() if live_view is not None else None
+        if live is not None:
+            stack.callback(live.close)
+            factory = _publishing(factory, live)
+        session = CaptureSession(cfg, running.rig, prepared.geometry,
+                                 notifier=running.notifier, stop=running.stop,
+                                 run_dir=run_dir, writer_factory=factory)
+        if live is not None:
+            live.set_status_source(lambda: json.loads(session.snapshot.to_json()))
+        yield RunningCapture(running, session, live)
+
+
+def _publishing(inner: WriterFactory, live: LivePublisher) -> WriterFactory:
+    """``inner``'s writers, each also publishing its captures on ``live``."""
+    from daemon.session.writer import CaptureWriter
+
+    def factory(session_dir: Path, meta: SessionMeta, cfg: SessionConfig) -> CaptureWriter:
+        return live.wrap_writer(inner(session_dir, meta, cfg), meta)
+
+    return factory

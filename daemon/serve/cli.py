@@ -181,7 +181,7 @@ def _serve(*, choice: object, seed: int | None, out: Path, socket_path: Path | N
     from daemon.lock import LockHeldError
     from daemon.running import RigOptions, prepare_rig, running_rig
     from daemon.serve.server import RigServer, ServeConfig, ServeError
-    from daemon.session import AbortNow
+    from daemon.session.stop import AbortNow
 
     assert isinstance(choice, ObjectChoice)
     try:

@@ -47,7 +47,8 @@ from daemon.serve.protocol import (
     reply_error,
     reply_ok,
 )
-from daemon.session import EpisodeError, LiveSession, LiveSessionConfig, SessionMismatchError
+from daemon.session.episode import EpisodeError, LiveSession, LiveSessionConfig
+from daemon.session.resume import SessionMismatchError
 from recordings.errors import RecordingError
 from recordings.types import CameraIntrinsics, Capture
 

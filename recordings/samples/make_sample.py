@@ -60,7 +60,8 @@ def capture(work: Path) -> Path:
     """Capture the session under ``work``; its directory."""
     from daemon.cli_object import ObjectChoice
     from daemon.running import RigOptions, prepare_rig, running_rig
-    from daemon.session import CaptureSession, SessionConfig
+    from daemon.session.config import SessionConfig
+    from daemon.session.loop import CaptureSession
 
     choice = ObjectChoice(name=OBJECT, mesh_path=None, mesh_units=None, fit=False,
                           mounting="random")

@@ -32,16 +32,10 @@ from daemon.motors.errors import (
 from daemon.notify import SdNotifier
 from daemon.rig import Rig, RigPolicy
 from daemon.schedule import MAX_POSES, Pose, PoseSchedule, ScheduleKind
-from daemon.session import (
-    EXIT_ABORTED,
-    EXIT_FAILED,
-    EXIT_OK,
-    AbortNow,
-    CaptureSession,
-    SessionConfig,
-    SessionConfigError,
-    StopRequest,
-)
+from daemon.session.config import SessionConfig, SessionConfigError
+from daemon.session.loop import CaptureSession
+from daemon.session.result import EXIT_ABORTED, EXIT_FAILED, EXIT_OK
+from daemon.session.stop import AbortNow, StopRequest
 from daemon.status import DaemonState, read_status, status_path
 from recordings.rig import RigGeometry
 from recordings.types import CameraIntrinsics, Capture, CaptureStatus, SessionMeta
@@ -366,7 +360,7 @@ def test_a_plan_beyond_max_poses_is_refused_naming_the_option(tmp_path: Path) ->
 def test_resumed_indices_are_skipped_and_the_next_index_looks_ahead(tmp_path: Path) -> None:
     """The lazy to-do list with a gap: the status's next index is the next one not
     complete, also across indices completed by an earlier run."""
-    from daemon.session import ExistingSession
+    from daemon.session.resume import ExistingSession
 
     session = make_session(tmp_path, FakeBus(), poses=8)
     done = frozenset({0, 1, 3, 4, 7})
@@ -516,7 +510,7 @@ def test_a_crc_failure_in_a_finished_segment_is_recaptured_once_and_left_alone(
     captured again, once, in a new segment."""
     from mcap.reader import make_reader
 
-    from daemon.session import default_writer_factory
+    from daemon.session.writer import default_writer_factory
     from recordings.mcapio import DropCause
     from recordings.reader import open_session
     from recordings.verify import verify

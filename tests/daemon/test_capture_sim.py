@@ -8,6 +8,7 @@ restart, second instance, sd_notify) are in test_capture_cli.py.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
 import signal
@@ -19,22 +20,21 @@ from types import TracebackType
 
 import pytest
 
-from daemon.camera.config import CameraConfig, CaptureConfig, load_camera_config
+from daemon.cli_object import ObjectChoice
 from daemon.motors.base import MoveResult
 from daemon.motors.config import MotorRigConfig, load_rig_config
-from daemon.rig import Rig, geometry_from_motor_config
-from daemon.schedule import PoseSchedule
-from daemon.session import (
-    EXIT_ABORTED,
-    EXIT_FAILED,
-    EXIT_OK,
-    CaptureSession,
-    CaptureWriter,
-    SessionConfig,
-    StopRequest,
-    default_writer_factory,
-    install_signal_handlers,
+from daemon.running import (
+    RigOptions,
+    prepare_rig,
+    running_capture,
+    session_config,
+    session_geometry,
 )
+from daemon.schedule import PoseSchedule
+from daemon.session.config import SessionConfig
+from daemon.session.loop import CaptureSession
+from daemon.session.result import EXIT_ABORTED, EXIT_FAILED, EXIT_OK
+from daemon.session.writer import CaptureWriter, default_writer_factory
 from daemon.sim.dxl_faults import Fault
 from daemon.sim.rig import SimRig
 from daemon.status import DaemonState
@@ -45,19 +45,9 @@ from recordings.verify import verify
 SMALL_WIDTH, SMALL_HEIGHT = 320, 180
 
 
-def small_camera_config() -> CameraConfig:
-    """320x180 depth, short camera timeouts: fast and still the real code paths."""
-    base = load_camera_config()
-    return dataclasses.replace(
-        base,
-        stream=dataclasses.replace(base.stream, width=SMALL_WIDTH, height=SMALL_HEIGHT),
-        capture=CaptureConfig(warmup_frames=0, settle_frames=0, frame_timeout_ms=50,
-                              frame_retries=1, reconnect_budget=1, reconnect_wait_s=0.1),
-    )
-
-
 def write_small_camera_toml(path: Path) -> Path:
-    """The same settings as a TOML file, for the command-line tests."""
+    """320x180 depth, short camera timeouts (fast and still the real code paths), as a
+    camera TOML file."""
     path.write_text(
         f"[stream]\nwidth = {SMALL_WIDTH}\nheight = {SMALL_HEIGHT}\nfps = 30\n"
         "[capture]\nwarmup_frames = 0\nsettle_frames = 0\nframe_timeout_ms = 50\n"
@@ -101,30 +91,31 @@ class HookBus:
         self.close()
 
 
-@pytest.fixture
-def restore_signals() -> Iterator[StopRequest]:
-    stop = StopRequest()
-    restore = install_signal_handlers(stop)
-    yield stop
-    restore()
-
-
+@contextlib.contextmanager
 def build(tmp_path: Path, *, poses: int, sim_speed: float = 100.0,
           motors: MotorRigConfig | None = None, hooks: dict[int, Callable[[], None]] | None = None,
-          stop: StopRequest | None = None, max_fail: int = 5,
+          max_fail: int = 5,
           writer_factory: Callable[[Path, SessionMeta, SessionConfig], CaptureWriter] =
-          default_writer_factory) -> tuple[SimRig, CaptureSession]:
-    mc = motors or motor_config()
-    geometry = geometry_from_motor_config(mc)
-    sim = SimRig(mc, small_camera_config(), geometry, "bunny",
-                 sim_speed=sim_speed, seed=1).start()
-    bus = HookBus(sim.bus, hooks or {})
-    rig = Rig(bus, sim.camera_factory(), camera_factory=sim.camera_factory)  # type: ignore[arg-type]
-    cfg = SessionConfig(object_name="bunny", out_dir=tmp_path / "out", poses=poses, seed=5,
-                        max_consecutive_failures=max_fail, status_interval_s=0.0, fsync=False)
-    session = CaptureSession(cfg, rig, geometry, stop=stop, run_dir=tmp_path / "run",
-                             writer_factory=writer_factory)
-    return sim, session
+          default_writer_factory) -> Iterator[tuple[SimRig, CaptureSession]]:
+    """A session on the emulated rig wired as the daemon wires it
+    (:func:`daemon.running.running_capture`: the session lock, the SIGTERM/SIGINT
+    handlers, the rig), the bus wrapped in a :class:`HookBus`."""
+    cam = tmp_path / "cam.toml"
+    if not cam.exists():
+        write_small_camera_toml(cam)
+    prepared = prepare_rig(RigOptions(choice=ObjectChoice("bunny", None, None, False, "random"),
+                                      seed=5, camera_config=cam, sim=True, sim_speed=sim_speed))
+    if motors is not None:
+        prepared = dataclasses.replace(prepared, motor_cfg=motors,
+                                       geometry=session_geometry(motors, prepared.camera_cfg))
+    cfg = session_config(prepared, tmp_path / "out", poses=poses,
+                         max_consecutive_failures=max_fail, status_interval_s=0.0, fsync=False)
+    with running_capture(prepared, cfg, lock_dir=tmp_path / "locks", run_dir=tmp_path / "run",
+                         writer_factory=writer_factory) as capture:
+        rig = capture.running.rig
+        rig.bus = HookBus(rig.bus, hooks or {})  # type: ignore[assignment]
+        assert capture.running.sim_rig is not None
+        yield capture.running.sim_rig, capture.session
 
 
 def torque(sim: SimRig) -> list[int]:
@@ -148,13 +139,12 @@ def later(delay_s: float, *signals: signal.Signals, gap_s: float = 0.05) -> Call
 
 # ------------------------------------------------------------------ signals
 def test_sigterm_mid_move_finishes_that_capture_then_parks(
-    tmp_path: Path, restore_signals: StopRequest
+    tmp_path: Path
 ) -> None:
     # at sim speed 8 a move takes a few tenths of a second; the signal arrives 0.05 s
     # into move 2
-    sim, session = build(tmp_path, poses=6, sim_speed=8.0, stop=restore_signals,
-                         hooks={2: later(0.05, signal.SIGTERM)})
-    try:
+    with build(tmp_path, poses=6, sim_speed=8.0,
+               hooks={2: later(0.05, signal.SIGTERM)}) as (sim, session):
         result = session.run()
         assert result.state is DaemonState.STOPPED and result.exit_code == EXIT_OK
         caps = captures(session.cfg.session_dir)
@@ -165,16 +155,13 @@ def test_sigterm_mid_move_finishes_that_capture_then_parks(
         pos = sim.emulator.positions()
         assert abs(pos[2] - 2048) <= 20 and abs(pos[1] - 2048) <= 20  # parked
         assert torque(sim) == [0, 0]
-    finally:
-        sim.close()
 
 
 def test_second_signal_mid_move_aborts_without_parking(
-    tmp_path: Path, restore_signals: StopRequest
+    tmp_path: Path
 ) -> None:
-    sim, session = build(tmp_path, poses=8, sim_speed=2.0, stop=restore_signals,
-                         hooks={2: later(0.1, signal.SIGINT, signal.SIGINT)})
-    try:
+    with build(tmp_path, poses=8, sim_speed=2.0,
+               hooks={2: later(0.1, signal.SIGINT, signal.SIGINT)}) as (sim, session):
         result = session.run()
         assert result.exit_code == EXIT_ABORTED
         caps = captures(session.cfg.session_dir)
@@ -185,13 +172,11 @@ def test_second_signal_mid_move_aborts_without_parking(
         pos = sim.emulator.positions()
         goal = PoseSchedule(5).pose(2)
         assert abs(pos[2] - goal.yaw_ticks) > 20 or abs(pos[1] - goal.pitch_ticks) > 20
-    finally:
-        sim.close()
 
 
 @pytest.mark.parametrize("n_signals", [1, 2])
 def test_signal_mid_write_leaves_closed_files(
-    tmp_path: Path, restore_signals: StopRequest, n_signals: int
+    tmp_path: Path, n_signals: int
 ) -> None:
     class SignallingWriter:
         """The real writer; SIGINT(s) arrive while capture 2 is being written."""
@@ -209,9 +194,8 @@ def test_signal_mid_write_leaves_closed_files(
         def close(self) -> None:
             self.inner.close()
 
-    sim, session = build(tmp_path, poses=8, stop=restore_signals,
-                         writer_factory=SignallingWriter)
-    try:
+    with build(tmp_path, poses=8,
+               writer_factory=SignallingWriter) as (sim, session):
         result = session.run()
         assert result.exit_code == (EXIT_OK if n_signals == 1 else EXIT_ABORTED)
         caps = captures(session.cfg.session_dir)
@@ -222,38 +206,32 @@ def test_signal_mid_write_leaves_closed_files(
         res = verify(session.cfg.session_dir)
         assert res.ok, res.problems
         assert torque(sim) == [0, 0]
-    finally:
-        sim.close()
 
 
 # ------------------------------------------------------------------ motor faults
 def test_motor_comm_and_hardware_faults_are_survived(tmp_path: Path) -> None:
-    sim, session = build(tmp_path, poses=6)
-    assert sim.emulator is not None
-    emu = sim.emulator
+    with build(tmp_path, poses=6) as (sim, session):
+        assert sim.emulator is not None
+        emu = sim.emulator
 
-    def faults() -> None:
-        emu.inject(2, Fault.NO_REPLY, count=2)
-        emu.inject(1, Fault.CORRUPT_CRC, count=1)
-        emu.inject(1, Fault.OVERLOAD, count=1, immediate=True)
+        def faults() -> None:
+            emu.inject(2, Fault.NO_REPLY, count=2)
+            emu.inject(1, Fault.CORRUPT_CRC, count=1)
+            emu.inject(1, Fault.OVERLOAD, count=1, immediate=True)
 
-    session.rig.bus.hooks[2] = faults  # type: ignore[attr-defined]
-    try:
+        session.rig.bus.hooks[2] = faults  # type: ignore[attr-defined]
         result = session.run()
         assert result.state is DaemonState.DONE and result.ok == 6 and result.failed == 0
         applied = emu.applied_faults()
         assert applied[2]["no_reply"] == 2 and applied[1]["overload"] == 1
         assert verify(session.cfg.session_dir).ok
-    finally:
-        sim.close()
 
 
 def test_a_stalled_move_is_recorded_failed_and_the_run_continues(tmp_path: Path) -> None:
-    sim, session = build(tmp_path, poses=6, motors=motor_config(move_timeout_s=0.3))
-    assert sim.emulator is not None
-    emu = sim.emulator
-    session.rig.bus.hooks[3] = lambda: emu.inject(2, Fault.STALL, count=1)  # type: ignore[attr-defined]
-    try:
+    with build(tmp_path, poses=6, motors=motor_config(move_timeout_s=0.3)) as (sim, session):
+        assert sim.emulator is not None
+        emu = sim.emulator
+        session.rig.bus.hooks[3] = lambda: emu.inject(2, Fault.STALL, count=1)  # type: ignore[attr-defined]
         result = session.run()
         assert result.state is DaemonState.DONE and result.exit_code == EXIT_OK
         caps = captures(session.cfg.session_dir)
@@ -263,17 +241,14 @@ def test_a_stalled_move_is_recorded_failed_and_the_run_continues(tmp_path: Path)
         assert "MoveTimeoutError" in failed[0].failure_reason
         assert session.snapshot.last_error == failed[0].failure_reason
         assert verify(session.cfg.session_dir).ok  # FAILED poses are notes, not problems
-    finally:
-        sim.close()
 
 
 def test_persistent_motor_fault_ends_in_a_clear_non_zero_exit(tmp_path: Path) -> None:
-    sim, session = build(tmp_path, poses=20, motors=motor_config(move_timeout_s=0.2),
-                         max_fail=3)
-    assert sim.emulator is not None
-    emu = sim.emulator
-    session.rig.bus.hooks[2] = lambda: emu.inject(2, Fault.STALL, count=50)  # type: ignore[attr-defined]
-    try:
+    with build(tmp_path, poses=20, motors=motor_config(move_timeout_s=0.2),
+               max_fail=3) as (sim, session):
+        assert sim.emulator is not None
+        emu = sim.emulator
+        session.rig.bus.hooks[2] = lambda: emu.inject(2, Fault.STALL, count=50)  # type: ignore[attr-defined]
         result = session.run()
         assert result.state is DaemonState.FAILED and result.exit_code == EXIT_FAILED
         assert "3 consecutive poses failed" in result.reason
@@ -283,30 +258,25 @@ def test_persistent_motor_fault_ends_in_a_clear_non_zero_exit(tmp_path: Path) ->
         assert verify(session.cfg.session_dir).ok
         assert torque(sim) == [0, 0]
         assert session.snapshot.state is DaemonState.FAILED
-    finally:
-        sim.close()
 
 
 # ------------------------------------------------------------------ camera faults
 def test_camera_timeouts_and_a_lost_camera_are_survived(tmp_path: Path) -> None:
-    sim, session = build(tmp_path, poses=6)
+    with build(tmp_path, poses=6) as (sim, session):
 
-    def timeouts() -> None:
-        assert sim.last_camera is not None
-        sim.last_camera.inject_faults(frame_timeouts=2)  # the driver retries, reconnects
+        def timeouts() -> None:
+            assert sim.last_camera is not None
+            sim.last_camera.inject_faults(frame_timeouts=2)  # the driver retries, reconnects
 
-    def unplug() -> None:
-        assert sim.last_camera is not None
-        sim.last_camera.inject_faults(unplug=True)  # lost: the rig opens a fresh camera
+        def unplug() -> None:
+            assert sim.last_camera is not None
+            sim.last_camera.inject_faults(unplug=True)  # lost: the rig opens a fresh camera
 
-    session.rig.bus.hooks.update({1: timeouts, 3: unplug})  # type: ignore[attr-defined]
-    try:
+        session.rig.bus.hooks.update({1: timeouts, 3: unplug})  # type: ignore[attr-defined]
         result = session.run()
         assert result.state is DaemonState.DONE and result.ok == 6 and result.failed == 0
         assert sim.cameras_made == 2
         assert verify(session.cfg.session_dir).ok
-    finally:
-        sim.close()
 
 
 # ------------------------------------------------------------------ crash + resume
@@ -328,18 +298,12 @@ def test_resume_after_a_torn_write_recaptures_the_torn_index(tmp_path: Path) -> 
         def close(self) -> None:
             self.inner.close()
 
-    sim, session = build(tmp_path, poses=6, writer_factory=CrashingWriter)
-    try:
-        with pytest.raises(KeyboardInterrupt):
-            session.run()
-    finally:
-        sim.close()
+    with build(tmp_path, poses=6, writer_factory=CrashingWriter) as (_, session), \
+            pytest.raises(KeyboardInterrupt):
+        session.run()
     assert not verify(session.cfg.session_dir).ok  # torn: no footer, capture 3 incomplete
-    sim, session = build(tmp_path, poses=6)
-    try:
+    with build(tmp_path, poses=6) as (_, session):
         result = session.run()
-    finally:
-        sim.close()
     assert result.state is DaemonState.DONE and result.written == 3  # 3, 4, 5
     caps = captures(session.cfg.session_dir)
     assert sorted(c.index for c in caps) == list(range(6)) and len(caps) == 6

@@ -19,7 +19,7 @@ from daemon.cli import main
 from daemon.lock import FileLock, LockHeldError
 from daemon.running import session_lock_for, session_lock_path
 from daemon.schedule import ScheduleKind
-from daemon.session import SessionConfig
+from daemon.session.config import SessionConfig
 from tests.daemon.test_capture_cli import BIN, make_env, nbv_rec_verify, read_all
 
 pytestmark = pytest.mark.slow
