@@ -38,7 +38,7 @@ from trainer.errors import DataError
 from trainer.policy.geometry import angle_matrix_deg
 
 if TYPE_CHECKING:
-    from trainer.benchmark.run import BenchConfig
+    from trainer.benchmark.config import BenchConfig
 
 GT_SAMPLES = 20_000
 RANDOM_REPEATS = 4
@@ -131,7 +131,7 @@ def run_test_episodes(
     cfg: BenchConfig, *, policy: Policy, paper: PaperNetwork, lookup: LookupMethod,
     best_fixed: BestFixedMethod, radii_m: tuple[float, ...],
 ) -> EpisodeResults:
-    from trainer.benchmark.run import BEST_FIXED, DEFAULT, LOOKUP, NEW_SURFACE, PAPER
+    from trainer.benchmark.config import BEST_FIXED, DEFAULT, LOOKUP, NEW_SURFACE, PAPER
 
     eps = episode_objects(objects, names, grid, cfg.seed)
     assert lookup.table is not None and best_fixed.marginal is not None

@@ -18,7 +18,8 @@ from trainer.benchmark.split import DEV_FOLDS, SPLIT_VERSION, TEST_FAMILIES
 from trainer.benchmark.stats import Interval, bootstrap_weights, mean_interval
 
 if TYPE_CHECKING:
-    from trainer.benchmark.run import BenchConfig, BenchResult, ModelEvaluation
+    from trainer.benchmark.config import BenchConfig
+    from trainer.benchmark.results import BenchResult, ModelEvaluation
 
 PAPER_ANGLE = "61.8 +- 19.2 deg (16 ShapeNet objects x 10 initial views)"
 
@@ -122,7 +123,7 @@ def _plots(result: BenchResult, ep_rows: list[dict[str, Any]], out: Path) -> lis
 
     g = result.grid
     fig, axes = plt.subplots(1, 2, figsize=(8, 3.2))
-    from trainer.benchmark.run import DEFAULT, LOOKUP
+    from trainer.benchmark.config import DEFAULT, LOOKUP
 
     for ax, name in zip(axes, (DEFAULT, LOOKUP), strict=True):
         counts = np.bincount(np.asarray(t.method(name).chosen), minlength=g.n_actions)
@@ -153,7 +154,7 @@ def _jsonable(v: Any) -> Any:
 
 def _episode_rows(episodes: object | None, cfg: BenchConfig) -> list[dict[str, Any]]:
     """:func:`episode_summary` against the default policy (none without episodes)."""
-    from trainer.benchmark.run import DEFAULT
+    from trainer.benchmark.config import DEFAULT
 
     if not isinstance(episodes, EpisodeResults):
         return []

@@ -18,28 +18,35 @@ import logging
 import pickle
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
 
 from trainer.actions import ActionGrid
+from trainer.benchmark.config import (
+    BEST_FIXED,
+    CANDIDATES,
+    DEFAULT,
+    LOOKUP,
+    NEW_SURFACE,
+    OFFSET,
+    PAPER,
+    BenchConfig,
+    Candidate,
+)
 from trainer.benchmark.data import BenchObject, load_objects
 from trainer.benchmark.methods import (
     BestFixedMethod,
-    EnsemblePolicy,
-    FeaturePolicy,
-    FeatureSet,
     LookupMethod,
     Policy,
-    Target,
-    Weighting,
     describe,
 )
-from trainer.benchmark.paper import PaperNetwork, PaperSettings, file_sha256
+from trainer.benchmark.paper import PaperNetwork, file_sha256
+from trainer.benchmark.results import BenchResult, CandidateResult, ModelEvaluation
 from trainer.benchmark.single import ORACLE, RANDOM, ScoreTable, score_table
-from trainer.benchmark.split import SPLIT_VERSION, BenchmarkSplit, check_disjoint, make_split
+from trainer.benchmark.split import SPLIT_VERSION, check_disjoint, make_split
 from trainer.errors import ConfigError, DataError
 from trainer.policy.baselines import NewSurfaceBaseline, OffsetBaseline
 from trainer.policy.dataset import StateSet, build_states, load_tables, table_voxel_size_m
@@ -47,107 +54,6 @@ from trainer.policy.geometry import angle_matrix_deg
 from trainer.tables import ObjectTable
 
 log = logging.getLogger(__name__)
-
-DEFAULT = "policy (default)"
-PAPER = "paper network"
-LOOKUP = "lookup (bucket, action)"
-BEST_FIXED = "best fixed action"
-OFFSET = "offset (yaw +180 deg)"
-NEW_SURFACE = "new surface"
-
-@dataclass(frozen=True)
-class Candidate:
-    """One configuration of the feature policy compared on the validation folds."""
-
-    label: str
-    feature_set: FeatureSet
-    residual: bool = False
-    weighting: Weighting = "none"
-    target: Target = "z"
-    max_iter: int = 300
-    max_leaf_nodes: int = 31
-    learning_rate: float = 0.05
-    members: tuple[Candidate, ...] = ()  # non-empty: an ensemble of these (the rest unused)
-
-    def policy(self, grid: ActionGrid, seed: int) -> Policy:
-        if self.members:
-            return EnsemblePolicy(tuple(m.single(grid, seed) for m in self.members))
-        return self.single(grid, seed)
-
-    def single(self, grid: ActionGrid, seed: int) -> FeaturePolicy:
-        return FeaturePolicy(grid, self.feature_set, residual=self.residual,
-                             weighting=self.weighting, target=self.target,
-                             max_iter=self.max_iter,
-                             max_leaf_nodes=self.max_leaf_nodes,
-                             learning_rate=self.learning_rate, seed=seed)
-
-
-#: Configurations of the feature policy compared on the validation folds.
-CANDIDATES: tuple[Candidate, ...] = (
-    Candidate("pose", "pose"),
-    Candidate("view", "view"),
-    Candidate("view_only", "view_only"),
-    Candidate("view_residual", "view", residual=True),
-    Candidate("view_only_spread", "view_only", weighting="spread"),
-    Candidate("view_only_centred", "view_only", target="centred", max_iter=600),
-    Candidate("view_centred", "view", target="centred", max_iter=600),
-    Candidate("view_only_ensemble", "view_only", members=(
-        Candidate("view_only_spread", "view_only", weighting="spread"),
-        Candidate("view_only_centred", "view_only", target="centred", max_iter=600))),
-)
-
-
-@dataclass(frozen=True)
-class BenchConfig:
-    """Inputs and settings of one benchmark evaluation."""
-
-    recordings: tuple[Path, ...]
-    store_dir: Path
-    db: Path
-    out_dir: Path
-    alpha: float = 0.15
-    paper: PaperSettings = field(default_factory=PaperSettings)
-    n_boot: int = 2000
-    episodes_per_object: int = 6
-    k_views: int = 8
-    auc_views: int = 6
-    seed: int = 0
-    objects: tuple[str, ...] | None = None
-    cv_only: bool = False  # stop after the choice on the validation folds (no test figures)
-    feature_cache_dir: Path | None = None  # view features kept here for reruns
-    progress: bool = True
-
-    def __post_init__(self) -> None:
-        if not 0.0 <= self.alpha <= 1.0:
-            raise ConfigError(f"alpha must be in [0, 1], got {self.alpha}")
-        for name in ("n_boot", "episodes_per_object", "k_views", "auc_views"):
-            if getattr(self, name) < 1:
-                raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
-        if self.auc_views > self.k_views:
-            raise ConfigError(f"auc_views ({self.auc_views}) > k_views ({self.k_views})")
-
-
-@dataclass(frozen=True)
-class CandidateResult:
-    label: str
-    description: str
-    validation_score: float
-    per_fold: tuple[float, ...]
-
-
-@dataclass(frozen=True)
-class BenchResult:
-    split: BenchmarkSplit
-    grid: ActionGrid
-    validation: ScoreTable
-    candidates: tuple[CandidateResult, ...]
-    chosen: str
-    test: ScoreTable | None  # None: cross-validation only (nothing looked at the test)
-    episodes: object | None  # trainer.benchmark.episodes.EpisodeResults
-    seconds: Mapping[str, float]
-    training_objects: tuple[str, ...]
-    external: ScoreTable | None = None  # objects outside the split (e.g. --mesh), if any
-
 
 def _states(objects: Mapping[str, BenchObject], names: Sequence[str], alpha: float) -> StateSet:
     return build_states({n: objects[n].table for n in names}, alpha, objects=list(names))
@@ -393,17 +299,6 @@ def evaluate_bundle(bundle: ModelBundle, objects: Mapping[str, BenchObject],
                                      paper=paper, lookup=bundle.lookup,
                                      best_fixed=bundle.best_fixed, radii_m=bundle.radii_m)
     return table, results
-
-
-@dataclass(frozen=True)
-class ModelEvaluation:
-    """A given model evaluated on given objects (no training)."""
-
-    bundle: Path
-    table: ScoreTable
-    episodes: object | None
-    training_objects: tuple[str, ...]
-    leaked: tuple[str, ...]  # evaluated objects the model was trained on
 
 
 def evaluate_model(cfg: BenchConfig, bundle_path: Path) -> ModelEvaluation:
