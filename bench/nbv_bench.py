@@ -33,6 +33,7 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -99,8 +100,9 @@ def _run(cmd: list[str], log_path: Path | None = None) -> None:
     logging.getLogger("nbv_bench").debug("%s: %.1f s", " ".join(cmd[:3]), time.perf_counter() - t)
 
 
-def capture(objects: list[str], meshes: list[tuple[Path, str]], size: Size, *, rec: Path,
-            logs: Path, jobs: int, seed: int | None) -> None:
+def capture_commands(objects: list[str], meshes: list[tuple[Path, str]], size: Size, *,
+                     rec: Path, seed: int | None) -> list[tuple[str, list[str]]]:
+    """(name, ``nbv-capture run --sim ...``) of every object and mesh to capture."""
     base = [_bin("nbv-capture"), "run", "--sim", "--sim-speed", "100", "--poses",
             str(size.poses), "--out", str(rec), "--no-fsync", "--no-progress"]
     if size.camera_config:
@@ -109,6 +111,10 @@ def capture(objects: list[str], meshes: list[tuple[Path, str]], size: Size, *, r
         base += ["--seed", str(seed)]
     cmds = [(o, [*base, "--object", o]) for o in objects]
     cmds += [(p.stem, [*base, "--mesh", str(p), "--mesh-units", units]) for p, units in meshes]
+    return cmds
+
+
+def capture(cmds: list[tuple[str, list[str]]], *, logs: Path, jobs: int) -> None:
     logs.mkdir(parents=True, exist_ok=True)
     done = 0
 
@@ -123,7 +129,7 @@ def capture(objects: list[str], meshes: list[tuple[Path, str]], size: Size, *, r
             print(f"  captured {name} ({done}/{len(cmds)})", flush=True)
 
 
-def main(argv: list[str] | None = None) -> int:
+def parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--size", choices=sorted(SIZES), default="demo")
@@ -147,11 +153,33 @@ def main(argv: list[str] | None = None) -> int:
                          "run) on the objects instead of training: every object it was not "
                          "trained on, or those of --objects/--mesh")
     ap.add_argument("--no-progress", action="store_true")
-    args = ap.parse_args(argv)
-    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    return ap
+
+
+@dataclass(frozen=True)
+class Plan:
+    """What a run of the benchmark does, from its arguments (nothing done yet)."""
+
+    size: Size
+    out: Path
+    objects: list[str]  # catalogue objects to capture
+    capture: list[tuple[str, list[str]]]
+    views: list[str]
+    hash: list[str]
+    cfg: Any  # trainer.benchmark.config.BenchConfig
+    model: Path | None  # evaluate this bundle instead of training
+    jobs: int  # objects captured at once
+
+
+def plan(argv: list[str] | None = None) -> Plan:
+    """The run the arguments ask for (no side effect: nothing is created or run)."""
+    args = parser().parse_args(argv)
+    from trainer.benchmark.config import BenchConfig
+    from trainer.benchmark.paper import PaperSettings
+
     size = SIZES[args.size]
     out: Path = args.out.resolve()
-    rec, store, db, logs = out / "recordings", out / "viewstore", out / "betti.sqlite", out / "logs"
+    rec, store, db = out / "recordings", out / "viewstore", out / "betti.sqlite"
     if args.objects:
         objects = [o for o in args.objects.split(",") if o]
     elif args.model is not None and args.mesh:
@@ -159,6 +187,37 @@ def main(argv: list[str] | None = None) -> int:
     else:
         objects = catalogue_selection(size)
     grid = ["--yaw-buckets", str(size.n_yaw), "--pitch-buckets", str(size.n_pitch)]
+    views = [_bin("nbv-train"), "views", "build", "--recordings", str(rec), "--store",
+             str(store), *grid]
+    hash_cmd = [_bin("nbv-train"), "hash", "--recordings", str(rec), "--store", str(store),
+                "--db", str(db), *grid]
+    if args.workers:
+        hash_cmd += ["--workers", str(args.workers)]
+    if args.scheduler:
+        hash_cmd += ["--scheduler", args.scheduler]
+    if args.no_progress:
+        hash_cmd += ["--no-progress"]
+    # the objects of this run only (not whatever else an earlier run left under -o)
+    selected = tuple(objects) + tuple(p.stem for p in args.mesh)
+    evaluated = selected if args.model is None or args.objects or args.mesh else None
+    cfg = BenchConfig(
+        recordings=(rec,), store_dir=store, db=db,
+        out_dir=out / ("report" if args.model is None else "model-report"),
+        cv_only=args.cv_only, objects=evaluated, feature_cache_dir=out / "features",
+        paper=replace(PaperSettings(), cycles=size.paper_cycles,
+                      train_batches=size.paper_train_batches),
+        n_boot=size.n_boot, episodes_per_object=size.episodes_per_object,
+        progress=not args.no_progress,
+    )
+    cmds = capture_commands(objects, [(p, args.mesh_units) for p in args.mesh], size, rec=rec,
+                            seed=args.seed)
+    return Plan(size, out, objects, cmds, views, hash_cmd, cfg, args.model, args.jobs)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = plan(argv)
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    size, out, objects, cfg = p.size, p.out, p.objects, p.cfg
     stamp = out / "nbv-bench-size"
     if stamp.is_file() and stamp.read_text().strip() != size.name:
         raise SystemExit(f"nbv_bench: {out} holds a run of size {stamp.read_text().strip()!r}, "
@@ -173,53 +232,28 @@ def main(argv: list[str] | None = None) -> int:
 
     t = time.perf_counter()
     print("== 1/4 capture on the emulated rig", flush=True)
-    capture(objects, [(p, args.mesh_units) for p in args.mesh], size, rec=rec, logs=logs,
-            jobs=args.jobs, seed=args.seed)
+    capture(p.capture, logs=out / "logs", jobs=p.jobs)
     stages["capture"] = time.perf_counter() - t
 
     t = time.perf_counter()
     print("== 2/4 TUR view store", flush=True)
-    _run([_bin("nbv-train"), "views", "build", "--recordings", str(rec), "--store", str(store),
-          *grid])
+    _run(p.views)
     stages["views"] = time.perf_counter() - t
 
     t = time.perf_counter()
     print("== 3/4 Betti hash table", flush=True)
-    hash_cmd = [_bin("nbv-train"), "hash", "--recordings", str(rec), "--store", str(store),
-                "--db", str(db), *grid]
-    if args.workers:
-        hash_cmd += ["--workers", str(args.workers)]
-    if args.scheduler:
-        hash_cmd += ["--scheduler", args.scheduler]
-    if args.no_progress:
-        hash_cmd += ["--no-progress"]
-    _run(hash_cmd)
+    _run(p.hash)
     stages["hash"] = time.perf_counter() - t
 
     t = time.perf_counter()
     print("== 4/4 cross-validation, choice of the default policy, test families", flush=True)
-    from trainer.benchmark.paper import PaperSettings
     from trainer.benchmark.report import summary_lines
-    from trainer.benchmark.run import BenchConfig, run
+    from trainer.benchmark.run import evaluate_model, run
 
-    # the objects of this run only (not whatever else an earlier run left under -o)
-    selected = tuple(objects) + tuple(p.stem for p in args.mesh)
-    evaluated = selected if args.model is None or args.objects or args.mesh else None
-    cfg = BenchConfig(
-        recordings=(rec,), store_dir=store, db=db,
-        out_dir=out / ("report" if args.model is None else "model-report"),
-        cv_only=args.cv_only, objects=evaluated, feature_cache_dir=out / "features",
-        paper=replace(PaperSettings(), cycles=size.paper_cycles,
-                      train_batches=size.paper_train_batches),
-        n_boot=size.n_boot, episodes_per_object=size.episodes_per_object,
-        progress=not args.no_progress,
-    )
-    if args.model is not None:
-        from trainer.benchmark.run import evaluate_model
-
-        ev = evaluate_model(cfg, args.model)
+    if p.model is not None:
+        ev = evaluate_model(cfg, p.model)
         stages["evaluate"] = time.perf_counter() - t
-        print(f"model {args.model} on {', '.join(ev.table.objects)}:")
+        print(f"model {p.model} on {', '.join(ev.table.objects)}:")
         for m in ev.table.methods:
             print(f"  {m.method:40s} {m.score.fmt()}")
     else:
