@@ -169,3 +169,36 @@ def test_score_table_reference_values() -> None:
     # random's top-1 is its exact expectation: 1/3, 1/3 (4 is best of 3), 3/3 (all tie)
     assert t.method(RANDOM).top1 == pytest.approx((1 / 3 + 1 / 3 + 1.0) / 3)
     assert set(t.per_family) == {"a", "b"}
+
+
+def test_score_markdown_shows_the_table_it_renders() -> None:
+    from trainer.benchmark.report import score_markdown
+
+    grid = ActionGrid(2, 2)
+    r = np.array([[np.nan, 1.0, 3.0, 2.0],
+                  [4.0, np.nan, 0.0, 2.0],
+                  [1.0, 1.0, np.nan, 1.0]])
+    st = _states(r, np.array([0, 1, 2]), np.array([0, 1, 2]))
+    best = np.where(st.mask, st.rewards, -np.inf)
+    t = score_table("t", st, {"perfect": best, "worst": -np.nan_to_num(r, nan=-99)},
+                    {"o0": "a", "o1": "a", "o2": "b"}, angle_matrix_deg(grid),
+                    reference="perfect", privileged=["worst"], n_boot=200)
+    lines = score_markdown(t)
+    assert lines[0].startswith("3 states of 3 objects")
+    assert "`perfect` minus the method" in lines[0]
+    header = next(ln for ln in lines if ln.startswith("| method | a | b"))
+    main = lines[:lines.index(header)]
+    rows = {ln.split(" | ")[0].lstrip("| "): ln for ln in main if ln.startswith("| ")}
+    # the reference row has no paired difference; a privileged method is starred
+    assert "(reference)" in rows["perfect"]
+    assert "worst *" in rows and "(reference)" not in rows["worst *"]
+    worst = t.method("worst")
+    assert worst.vs_reference is not None
+    cells = rows["worst *"].split(" | ")
+    assert cells[1].startswith(f"{worst.score.estimate:.3f} [")
+    assert cells[2].startswith(f"{worst.vs_reference.estimate:.3f} [")
+    assert any("privileged: sees more than the policy" in ln for ln in lines)
+    # one column per family in the per-family table, one row per method
+    fam_rows = lines[lines.index(header) + 2:]
+    assert [ln.split(" | ")[0].lstrip("| ") for ln in fam_rows] == [m.method for m in t.methods]
+    assert all(ln.count(" | ") == 2 for ln in fam_rows)
