@@ -406,9 +406,12 @@ def info_cmd(model: Path, as_json: bool) -> None:
                    "objects' families [BENCH/report/results.json beside the bundle].")
 @click.option("--size", "bench_size", default=None,
               help="The bench size the run had [its nbv-bench-size stamp].")
+@click.option("--view-voxel", "view_voxel_m", type=FiniteFloat(0.0, 0.05, lo_open=True),
+              default=None, help="Voxel size of the view store's views, m [the one the "
+              "bundle's paper network checkpoint records].")
 @click.option("--overwrite", is_flag=True, help="Replace an existing --out.")
-def export_model_cmd(bundle: Path, out: Path, results: Path | None, bench_size: str | None,
-                     overwrite: bool) -> None:
+def export_model_cmd(*, bundle: Path, out: Path, results: Path | None, bench_size: str | None,
+                     view_voxel_m: float | None, overwrite: bool) -> None:
     """Write the portable model file (no pickle) of a benchmark run's default policy.
 
     BUNDLE is the run's report/models/bundle.pkl (or that directory). The file holds the
@@ -425,7 +428,8 @@ def export_model_cmd(bundle: Path, out: Path, results: Path | None, bench_size: 
         raise click.BadParameter(f"{out} exists (give --overwrite to replace it)",
                                  param_hint="-o/--out")
     with _user_errors():
-        res = export_bundle(bundle, out, results=results, bench_size=bench_size)
+        res = export_bundle(bundle, out, results=results, bench_size=bench_size,
+                            view_voxel_m=view_voxel_m)
     m = res.metadata
     click.echo(f"wrote {res.path} ({res.size_bytes / 1e6:.2f} MB): {m.summary()}; "
                f"{sum(c.n_trees for c in m.members)} trees; max |trees - sklearn| "

@@ -142,7 +142,7 @@ def _check_agreement(members: list[Any], trees: list[Any], seed: int = 0) -> flo
         n = 512
         x = rng.normal(size=(n, t.n_features))
         for j in range(t.n_features):  # values around the feature's own thresholds
-            tj = thr[feat == j]
+            tj = thr[(feat == j) & np.isfinite(thr)]  # a split of NaNs alone is at +inf
             if tj.size:
                 x[:, j] = rng.choice(tj, n) + rng.normal(scale=1e-3 + tj.std(), size=n)
         x[rng.random(x.shape) < 0.1] = np.nan
@@ -203,9 +203,14 @@ def portable_from_policy(policy: Any, *, training: TrainingData,
 
 
 def _view_voxel_of(bundle: Any) -> float | None:
+    """The views' voxel size, from the paper network fitted on the same tables."""
     from trainer.policy.checkpoint import Checkpoint
 
-    return Checkpoint.load(Path(bundle.paper_checkpoint)).view_voxel_m
+    path = Path(bundle.paper_checkpoint)
+    if not path.is_file():
+        raise DataError(f"the bundle's paper network {path} is missing, and with it the "
+                        "view store's voxel size the features need: give it (--view-voxel)")
+    return Checkpoint.load(path).view_voxel_m
 
 
 def export_bundle(bundle_path: Path, out: Path, *, results: Path | None = None,

@@ -167,7 +167,7 @@ class FeatureSettings:
         now = FeatureSettings.current(self.feature_names, self.radii_m, self.view_voxel_m)
         return [f"{k} {v!r} in the model, {getattr(now, k)!r} in the code"
                 for k, v in asdict(self).items() if v != asdict(now)[k]
-                and k not in ("feature_names", "radii_m", "view_voxel_m")]
+                and k not in ("features_version", "feature_names", "radii_m", "view_voxel_m")]
 
     @classmethod
     def from_doc(cls, d: _Doc) -> FeatureSettings:
