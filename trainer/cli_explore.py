@@ -44,9 +44,11 @@ def _ticks_pair(text: str | None, option: str) -> tuple[int, int] | None:
 @click.option("--object", "object_name", default=None, metavar="NAME",
               help="--sim: the catalogue object on the emulated rig.")
 @click.option("--model", type=click.Path(exists=True, dir_okay=False, path_type=Path),
-              default=None, help="Trained checkpoint (nbv-train train); the default policy.")
+              default=None, help="Model file: a .pt checkpoint (nbv-train train) or a .npz "
+              "tree model (nbv-train export-model); the default policy.")
 @click.option("--policy", type=click.Choice(POLICY_NAMES), default=None,
-              help="model (default with --model), or a baseline: random, new-surface, fixed.")
+              help="model (default with --model; without --model: the model shipped with "
+                   "the package), or a baseline: random, new-surface, fixed.")
 @click.option("--views", type=click.IntRange(1, 10_000), default=_DEFAULTS.views,
               show_default=True, help="Stop after this many views.")
 @click.option("--patience", type=click.IntRange(min=1), default=_DEFAULTS.patience,
@@ -83,6 +85,7 @@ def explore_cmd(  # noqa: PLR0917 - one parameter per click option
 
     \b
     nbv-train explore --rig unix:///run/nbv-capture/rig.sock --model model.pt --views 6 -o ep/
+    nbv-train explore --sim --object perforated_cube --policy model --views 4 -o ep/
     nbv-train explore --sim --object perforated_cube --policy fixed --views 4 -o ep/
     nbv-train explore --sim --object perforated_cube --policy fixed --views 4 -o ep/ --resume
     """
@@ -107,6 +110,17 @@ def explore_cmd(  # noqa: PLR0917 - one parameter per click option
         raise click.UsageError("give --model FILE or --policy random|new-surface|fixed")
     if chosen != "model" and model is not None:
         raise click.UsageError(f"--model is not used by --policy {chosen}")
+    if chosen == "model" and model is None:
+        from trainer.errors import DataError
+        from trainer.pretrained.format import read_model
+        from trainer.pretrained.shipped import require_shipped_model
+
+        try:
+            model = require_shipped_model()
+            summary = read_model(model).metadata.summary()
+        except DataError as exc:
+            raise _BadInput(str(exc)) from exc
+        click.echo(f"no --model: using the shipped model {model} ({summary})", err=True)
     start_ticks = _ticks_pair(start, "--start")
     grid_pair = _ticks_pair(grid, "--grid")
     token = None

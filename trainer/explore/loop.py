@@ -57,6 +57,7 @@ from trainer.explore.policies import (
     Observation,
     Policy,
     RandomPolicy,
+    TreeModelPolicy,
 )
 
 EPISODE_FILE = "episode.json"
@@ -143,6 +144,12 @@ def write_steps(out: Path, steps: list[StepRecord]) -> None:
     _atomic_write(Path(out) / STEPS_FILE, "".join(json.dumps(asdict(s)) + "\n" for s in steps))
 
 
+def _is_portable(path: Path) -> bool:
+    from trainer.pretrained.info import is_portable
+
+    return is_portable(path)
+
+
 def _view_path(out: Path, step: int) -> Path:
     return Path(out) / "views" / f"step-{step:03d}.npy"
 
@@ -156,7 +163,20 @@ class _Episode:
         self.cfg = cfg
         self.rig = rig
         self.predictor: Any = None
-        if cfg.model is not None:
+        self.notes: list[str] = []  # for the user, said once the episode starts
+        if cfg.model is not None and _is_portable(cfg.model):
+            from trainer.pretrained.predictor import TreePredictor
+
+            self.predictor = TreePredictor.load(cfg.model)
+            g = self.predictor.grid
+            if g.rig != rig:
+                self.notes.append("warning: the rig's geometry differs from the model's; "
+                                  "the model's features use its own, buckets are the rig's")
+            self.grid = ActionGrid(g.n_yaw, g.n_pitch, rig=rig)
+            radii = self.predictor.radii_m
+            voxel = self.predictor.view_voxel_m
+            alpha = self.predictor.model.metadata.training.alpha
+        elif cfg.model is not None:
             from trainer.policy.predict import NbvPredictor
 
             self.predictor = NbvPredictor.load(cfg.model)
@@ -181,6 +201,10 @@ class _Episode:
     def _policy(self) -> Policy:
         name = self.cfg.policy
         if name == "model":
+            from trainer.pretrained.predictor import TreePredictor
+
+            if isinstance(self.predictor, TreePredictor):
+                return TreeModelPolicy(self.predictor)
             return ModelPolicy(self.predictor)
         if name == "random":
             return RandomPolicy(self.cfg.seed)
@@ -279,7 +303,8 @@ class _Episode:
         if not allowed.any():
             return None
         obs = Observation(self.grid, self.union, b0, b1, cap.yaw_ticks, cap.pitch_ticks,
-                          taken, len(self.steps), first_action)
+                          taken, len(self.steps), first_action, views=tuple(self.views),
+                          view_poses=tuple((s.yaw_ticks, s.pitch_ticks) for s in self.steps))
         try:
             return self.policy.choose(obs, allowed)
         except ConfigError as exc:
@@ -376,6 +401,8 @@ def _run_episode(cfg: ExploreConfig, url: str, episode_id: str,
                               f"rig server at {url} has {hello.get('object')!r} on it")
         rig = RigGeometry.from_dict(hello["rig"])
         ep = _Episode(cfg, rig)
+        for note in ep.notes:
+            echo(note)
         try:
             opened = client.request("open", episode=episode_id)
         except RigError as exc:

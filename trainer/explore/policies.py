@@ -6,7 +6,11 @@ allowed bucket of the action grid; the loop moves to the bucket's centre.
 
 * ``model``: the trained network (:class:`trainer.policy.predict.NbvPredictor`), from the
   union's Betti numbers at the model's radii and the last pose; its predicted reward is
-  reported next to the realised one.
+  reported next to the realised one. Or a portable tree model (the benchmark's default
+  policy, :class:`trainer.pretrained.predictor.TreePredictor`, e.g. the shipped one):
+  it sees what the benchmark's multi-view episodes show it, the views taken so far
+  concatenated, each view's normals oriented towards its own camera, the concatenation's
+  Betti numbers, the last view's bucket; it has scores, not predicted rewards.
 * ``random``: a uniformly random allowed bucket (seeded per step, so a resumed episode
   chooses as an uninterrupted one).
 * ``new-surface``: classical coverage without topology and without candidate clouds
@@ -46,6 +50,8 @@ class Observation:
     taken: frozenset[int]  # buckets already viewed
     step: int  # views taken so far
     first_action: int
+    views: tuple[NDArray[np.float32], ...] = ()  # registered views (object frame), in order
+    view_poses: tuple[tuple[int, int], ...] = ()  # read-back (yaw, pitch) ticks of each
 
 
 @dataclass(frozen=True)
@@ -139,3 +145,34 @@ class ModelPolicy:
             n_points=int(obs.union_m.shape[0]))
         best = pred.best
         return Choice(best.action, float(best.predicted_value))
+
+
+class TreeModelPolicy:
+    """A portable tree model on the views taken so far (see the module)."""
+
+    name = "model"
+
+    def __init__(self, predictor: object) -> None:
+        from trainer.pretrained.predictor import TreePredictor
+
+        if not isinstance(predictor, TreePredictor):
+            raise ConfigError("TreeModelPolicy needs a TreePredictor")
+        self.predictor = predictor
+        self._normals: dict[int, NDArray[np.float32]] = {}  # view index -> its normals
+
+    def choose(self, obs: Observation, allowed: NDArray[np.bool_]) -> Choice:
+        from trainer.pretrained.observe import PosedView, view_normals_of
+
+        if not obs.views or len(obs.views) != len(obs.view_poses):
+            raise ConfigError("the tree model needs every view taken and its pose")
+        views = [PosedView(np.asarray(v, dtype=np.float32), y, p)
+                 for v, (y, p) in zip(obs.views, obs.view_poses, strict=True)]
+        normals = []
+        for i, v in enumerate(views):  # a registered view never changes: normals once
+            if i not in self._normals or self._normals[i].shape[0] != v.points_m.shape[0]:
+                self._normals[i] = view_normals_of(self.predictor.grid, v)
+            normals.append(self._normals[i])
+        observed = self.predictor.observe(views, normals)
+        pred = self.predictor.rank(observed, obs.yaw_ticks, obs.pitch_ticks, top_k=1,
+                                   allowed=allowed)
+        return Choice(pred.best.action, None)
