@@ -21,6 +21,7 @@ from types import TracebackType
 import pytest
 
 from daemon.cli_object import ObjectChoice
+from daemon.lock import LockHeldError
 from daemon.motors.base import MoveResult
 from daemon.motors.config import MotorRigConfig, load_rig_config
 from daemon.running import (
@@ -29,6 +30,7 @@ from daemon.running import (
     running_capture,
     session_config,
     session_geometry,
+    session_lock_for,
 )
 from daemon.schedule import PoseSchedule
 from daemon.session.config import SessionConfig
@@ -135,6 +137,24 @@ def later(delay_s: float, *signals: signal.Signals, gap_s: float = 0.05) -> Call
             threading.Timer(delay_s + i * gap_s, os.kill, (os.getpid(), sig)).start()
 
     return fire
+
+
+# ------------------------------------------------------------------ the wiring
+def test_running_capture_holds_the_session_lock_and_the_signal_handlers_until_it_ends(
+    tmp_path: Path
+) -> None:
+    before = signal.getsignal(signal.SIGTERM)
+    with build(tmp_path, poses=2) as (sim, session):
+        assert signal.getsignal(signal.SIGTERM) is not before  # the daemon's handler
+        with pytest.raises(LockHeldError), session_lock_for(session.cfg.session_dir):
+            pass  # a second writer of the session is refused
+        result = session.run()
+        assert result.state is DaemonState.DONE and result.ok == 2
+        assert sim.emulator is not None
+    assert signal.getsignal(signal.SIGTERM) is before
+    assert sim.emulator is None  # stopped on the way out
+    with session_lock_for(session.cfg.session_dir):
+        pass  # released
 
 
 # ------------------------------------------------------------------ signals
