@@ -238,6 +238,32 @@ def test_model_policy_predicts_every_next_view(tmp_path: Path, cam: Path, model:
     assert doc["grid"] == [8, 4]  # the model's action grid
 
 
+@pytest.mark.slow
+def test_policy_model_without_model_uses_the_shipped_tree_model(tmp_path: Path,
+                                                                cam: Path) -> None:
+    from threadpoolctl import threadpool_limits  # type: ignore[import-untyped]
+
+    from trainer.pretrained.shipped import ENV_VAR
+
+    from .test_pretrained import ensemble, export
+
+    with threadpool_limits(1):
+        tree_model = export(ensemble(ActionGrid(8, 4)), tmp_path / "default.npz")
+    out = tmp_path / "ep"
+    r = subprocess.run(sim_explore(out, cam, "--policy", "model", "--views", "4",
+                                   "--patience", "4"),
+                       check=False, capture_output=True, text=True, timeout=300,
+                       env={**os.environ, ENV_VAR: str(tree_model), "OMP_NUM_THREADS": "1"})
+    assert r.returncode == 0, r.stderr
+    assert f"no --model: using the shipped model {tree_model} (custom, trained on 3 " \
+        "objects at size test, 8 x 4 grid)" in r.stderr
+    steps, _ = check_episode(out, 4)
+    assert all(s.next_action is not None for s in steps[:-1])
+    assert all(s.predicted_reward is None for s in steps)  # scores, not rewards
+    doc = json.loads((out / "episode.json").read_text())
+    assert doc["grid"] == [8, 4] and doc["model"] == str(tree_model)
+
+
 # ------------------------------------------------------------------ units
 def _obs(grid: ActionGrid, union: np.ndarray, taken: set[int], step: int,
          first: int) -> Observation:
