@@ -286,6 +286,11 @@ def _bad_files(tmp: Path, good: Path) -> list[tuple[Path, str]]:
     del meta["training"]
     np.savez(p, **{**arrays, "metadata": np.array(json.dumps(meta))})
     out.append((p, "metadata: no 'training'"))
+    p = tmp / "bogus-member.npz"
+    meta = json.loads(str(arrays["metadata"]))
+    meta["members"][1]["feature_set"] = "bogus"
+    np.savez(p, **{**arrays, "metadata": np.array(json.dumps(meta))})
+    out.append((p, "members[1].feature_set: 'bogus' is not one of"))
     p = tmp / "cut-tree.npz"
     np.savez(p, **{k: v for k, v in arrays.items() if k != "m1.left"})
     out.append((p, "lacks ['m1.left']"))

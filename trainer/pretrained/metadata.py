@@ -125,6 +125,10 @@ class MemberConfig:
 
     @classmethod
     def from_doc(cls, d: _Doc) -> MemberConfig:
+        for key, allowed in (("feature_set", ("pose", "view", "view_only")),
+                             ("weighting", ("none", "spread")), ("target", ("z", "centred"))):
+            if d.text(key) not in allowed:
+                raise DataError(f"{d.where}.{key}: {d.text(key)!r} is not one of {allowed}")
         return cls(d.text("label"), d.text("feature_set"), d.flag("residual"),
                    d.text("weighting"), d.text("target"), d.integer("max_iter"),
                    d.number("learning_rate"), d.integer("max_leaf_nodes"), d.number("l2"),
