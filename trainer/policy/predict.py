@@ -148,12 +148,15 @@ class NbvPredictor:
         self.grid = checkpoint.config.grid
         self.net = checkpoint.build_network()
         self._betti_fn = betti_fn or _default_betti_fn
+        self.path: Path | None = None  # the checkpoint file, when loaded from one
 
     @classmethod
     def load(cls, path: Path, betti_fn: BettiFn | None = None) -> NbvPredictor:
         from trainer.policy.checkpoint import Checkpoint
 
-        return cls(Checkpoint.load(path), betti_fn)
+        p = cls(Checkpoint.load(path), betti_fn)
+        p.path = Path(path)
+        return p
 
     @property
     def radii_m(self) -> tuple[float, ...]:
@@ -279,6 +282,7 @@ class NbvPredictor:
             beta0=tuple(int(b) for b in beta0),
             beta1=tuple(int(b) for b in beta1),
             n_points=int(n_points),
+            model="" if self.path is None else str(self.path),
         )
 
     def choice(self, action: int, value: float) -> ActionChoice:
