@@ -30,7 +30,6 @@ import contextlib
 import dataclasses
 import json
 import logging
-import re
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -38,6 +37,7 @@ from typing import TYPE_CHECKING, Any
 
 from daemon.cli_object import ObjectChoice, mount_object, resolve_seed
 from daemon.errors import ConfigError
+from recordings.layout import session_lock_path
 
 if TYPE_CHECKING:
     from daemon.camera.base import DepthCamera
@@ -110,13 +110,6 @@ class RunningRig:
     notifier: SdNotifier
     stop: StopRequest
     sim_rig: SimRig | None
-
-
-def session_lock_path(session_dir: Path) -> Path:
-    """``.../OBJECT/.SESSION.lock``: the lock of a session directory, next to it."""
-    resolved = Path(session_dir).resolve()
-    name = re.sub(r"[^A-Za-z0-9._-]+", "_", resolved.name)
-    return resolved.parent / f".{name}.lock"
 
 
 def session_lock_for(session_dir: Path) -> FileLock:

@@ -45,11 +45,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from recordings.errors import InvalidCaptureError, RecordingError
-from recordings.layout import is_valid_name, list_segments, session_dir
-from recordings.mcapio import DamageKind
+from recordings.layout import is_valid_name, list_segments, session_dir, session_lock_path
 from recordings.metadata import FORMAT_VERSION
 from recordings.pcd import PcdError, read_pcd
 from recordings.reader import open_session
+from recordings.recover import torn_end
 from recordings.rig import RigGeometry, transform_points
 from recordings.segment import software_version
 from recordings.types import Capture, CaptureStatus, SessionMeta
@@ -287,10 +287,9 @@ def _capture(index: int, object_name: str, pose: PoseFile,
 def _repair(paths: list[Path]) -> None:
     """Rebuild segments an interrupted import left without a footer from their complete
     captures (the original is kept as ``.torn``), so the finished session verifies."""
-    from recordings.recover import repair_in_place
+    from recordings.recover import repair_segments
 
-    for path in paths:
-        rep = repair_in_place(path)
+    for path, rep in zip(paths, repair_segments(paths), strict=True):
         log.warning("rebuilt unfinished segment %s (%d captures saved, %s); the original "
                     "is %s", path, rep.recovered.saved, rep.recovered.describe_dropped(),
                     rep.original.name)
@@ -325,10 +324,7 @@ def _existing(session: Path, frame: str) -> _Existing:
         poses.add((c.yaw_ticks, c.pitch_ticks))
         last = max(last, c.index)
         n += 1
-    repairable = {DamageKind.NO_FOOTER, DamageKind.TRUNCATED}
-    unfinished = [seg.path for seg in reader.report.segments
-                  if (not seg.finalized or seg.damage)
-                  and {d.kind for d in seg.damage} <= repairable]
+    unfinished = [seg.path for seg in reader.report.segments if torn_end(seg)]
     return _Existing(meta, poses, last + 1, n, unfinished)
 
 
@@ -337,7 +333,7 @@ def _session_lock(session: Path) -> Iterator[None]:
     """An exclusive flock on ``OBJECT/.SESSION.lock`` (the capture daemon's session lock
     file), so two imports (or an import and a capture) never write one session."""
     session.parent.mkdir(parents=True, exist_ok=True)
-    path = session.parent / f".{session.name}.lock"
+    path = session_lock_path(session)
     fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
     try:
         try:

@@ -79,3 +79,16 @@ def find_session_dirs(root: Path) -> list[Path]:
         if segment_number(p) is not None and p.is_file()
     }
     return sorted(dirs)
+
+
+def session_lock_path(session_dir: Path) -> Path:
+    """``.../OBJECT/.SESSION.lock``: the lock of a session directory, next to it.
+
+    Every writer of a session (the capture daemon, ``nbv-rec import``) takes an exclusive
+    ``flock`` on this file first, so that two never write one session. It is derived from
+    the resolved path, so two writers given other spellings of the same directory still
+    meet on the same lock (FORMAT.md, "Durability, crashes and resume")."""
+    resolved = Path(session_dir).resolve()
+    name = re.sub(r"[^A-Za-z0-9._-]+", "_", resolved.name)
+    return resolved.parent / f".{name}.lock"
+

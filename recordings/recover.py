@@ -13,13 +13,18 @@ import contextlib
 import os
 import shutil
 from collections import Counter
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from recordings.errors import FormatError, WriterError
-from recordings.mcapio import Damage, DropCause, IncompleteCapture, SegmentScan
+from recordings.mcapio import Damage, DamageKind, DropCause, IncompleteCapture, SegmentScan
 from recordings.metadata import META_RECOVERED, seal
 from recordings.segment import SegmentFile, fsync_dir
+
+if TYPE_CHECKING:
+    from recordings.reader import SegmentReport
 
 
 @dataclass(frozen=True)
@@ -153,3 +158,28 @@ def repair_in_place(path: Path, *, compression: str = "zstd", fsync: bool = True
         with contextlib.suppress(OSError):
             fsync_dir(path.parent)
     return RepairResult(res, keep)
+
+
+#: What a writer that died leaves: a segment without its footer, torn at the end.
+REPAIRABLE_DAMAGE = frozenset({DamageKind.NO_FOOTER, DamageKind.TRUNCATED})
+
+
+def other_damage(seg: SegmentReport) -> bool:
+    """Whether the segment has damage a crash does not explain (a flipped byte, a bad
+    CRC): :func:`repair_in_place` is not for it; ``recover`` writes a copy without it."""
+    return bool({d.kind for d in seg.damage} - REPAIRABLE_DAMAGE)
+
+
+def torn_end(seg: SegmentReport) -> bool:
+    """Whether the segment is a crash's torn end and nothing else: no footer (or not
+    finalised) and no damage but at its end. Writers that resume a session repair such
+    segments with :func:`repair_segments` before they go on."""
+    kinds = {d.kind for d in seg.damage}
+    return kinds <= REPAIRABLE_DAMAGE and (bool(kinds) or not seg.finalized)
+
+
+def repair_segments(paths: Sequence[Path], *, compression: str = "zstd", fsync: bool = True
+                    ) -> list[RepairResult]:
+    """:func:`repair_in_place` each segment, in order (the callers log the results)."""
+    return [repair_in_place(p, compression=compression, fsync=fsync) for p in paths]
+

@@ -31,13 +31,13 @@ from typing import Any
 
 from daemon.errors import DaemonError
 from daemon.schedule import GENERATOR_NAME, PoseSpace
-from recordings.mcapio import DamageKind
+from recordings import recover
 from recordings.reader import SegmentReport
+from recordings.recover import other_damage, torn_end
 from recordings.types import CaptureStatus, SessionMeta
 
 log = logging.getLogger("daemon.session")  # one logger for the session modules
 
-_REPAIRABLE = {DamageKind.NO_FOOTER, DamageKind.TRUNCATED}
 
 
 class SessionMismatchError(DaemonError):
@@ -97,8 +97,7 @@ def scan_session(session_dir: Path, space: PoseSpace) -> ExistingSession:
 
 def needs_repair(seg: SegmentReport) -> bool:
     """A segment whose writer died: no footer or torn at the end, nothing else wrong."""
-    kinds = {d.kind for d in seg.damage}
-    if kinds - _REPAIRABLE:
+    if other_damage(seg):
         lost = ",".join(i.label() for i in seg.incomplete)
         log.warning("event=damaged_segment path=%s damage=%r lost_indices=%s (not a crash's "
                     "torn end: the file is left as it is and `nbv-rec verify` keeps reporting "
@@ -106,7 +105,7 @@ def needs_repair(seg: SegmentReport) -> bool:
                     "`nbv-rec recover` writes a copy without them)", seg.path,
                     "; ".join(d.describe() for d in seg.damage), lost or "-")
         return False
-    return bool(kinds) or not seg.finalized
+    return torn_end(seg)
 
 
 def repair_segments(paths: tuple[Path, ...], *, compression: str = "zstd") -> int:
@@ -114,11 +113,9 @@ def repair_segments(paths: tuple[Path, ...], *, compression: str = "zstd") -> in
     (:func:`recordings.recover.repair_in_place`: the original is kept as
     ``segment-NNNNN.mcap.torn``) and log what was saved and lost. Returns the number of
     captures saved."""
-    from recordings.recover import repair_in_place
-
     saved = 0
-    for path in paths:
-        rep = repair_in_place(path, compression=compression, fsync=True)
+    for path, rep in zip(paths, recover.repair_segments(paths, compression=compression),
+                         strict=True):
         res = rep.recovered
         saved += res.saved
         lost = ",".join("?" if i.index is None else str(i.index) for i in res.lost)

@@ -17,9 +17,10 @@ from click.testing import CliRunner
 
 from daemon.cli import main
 from daemon.lock import FileLock, LockHeldError
-from daemon.running import session_lock_for, session_lock_path
+from daemon.running import session_lock_for
 from daemon.schedule import ScheduleKind
 from daemon.session.config import SessionConfig
+from recordings.layout import session_lock_path
 from tests.daemon.test_capture_cli import BIN, make_env, nbv_rec_verify, read_all
 
 pytestmark = pytest.mark.slow

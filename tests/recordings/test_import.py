@@ -276,3 +276,22 @@ def test_a_foreign_session_or_a_held_lock_is_refused_untouched(tmp_path: Path) -
         code, _, stderr = run(str(src), "--out", str(other), "--no-fsync")
     assert code == 2 and "another process is writing this session" in stderr
     assert not (other / "bunny" / SESSION_ID).exists()
+
+
+def test_the_import_and_the_capture_daemon_meet_on_one_session_lock(tmp_path: Path) -> None:
+    """The daemon's session lock (taken through a symlinked spelling of the output
+    directory) keeps an import out of the same session."""
+    from daemon.lock import FileLock
+    from recordings.layout import session_lock_path
+
+    src = make_tree(tmp_path / "src", "ascii", POSES[:2])
+    real = tmp_path / "real"
+    (real / "bunny").mkdir(parents=True)
+    link = tmp_path / "link"
+    link.symlink_to(real, target_is_directory=True)
+    with FileLock(session_lock_path(link / "bunny" / SESSION_ID), "capture session"):
+        code, _, stderr = run(str(src), "--out", str(real), "--no-fsync")
+    assert code == 2 and "another process is writing this session" in stderr
+    assert not (real / "bunny" / SESSION_ID).exists()
+    code, _, _ = run(str(src), "--out", str(real), "--no-fsync")
+    assert code == 0 and (real / "bunny" / SESSION_ID).is_dir()
