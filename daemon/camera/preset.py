@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from daemon.camera.errors import CameraSetupError
+from daemon.camera.limits import limits
 from daemon.errors import ConfigError
 
 log = logging.getLogger(__name__)
@@ -76,8 +77,6 @@ def load_preset(path: Path) -> CameraPreset:
 def _check_options(path: Path, options: dict[str, float]) -> None:
     """Finite values, within the ranges of firmware_config/camera/limits.toml
     ([preset.options]) for the options listed there."""
-    from daemon.camera.config import limits
-
     known = limits().get("preset.options", {})
     for name, value in options.items():
         limit = known.get(name)
