@@ -1,5 +1,7 @@
 # topo-nbv: `make demo` runs the full pipeline on the emulated rig; `make test` runs
-# the checks (ruff, mypy, pytest). Both bootstrap .venv first (idempotent).
+# the checks (ruff, mypy, pytest). Both bootstrap .venv first (idempotent), with the
+# dev extra (= all: daemon + trainer, and the test tools). `make extras` checks that
+# each program runs from an install of its own extra.
 VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.bootstrapped
@@ -9,7 +11,7 @@ KERNEL_SRC := $(addprefix trainer/topology/,edges.py engine.py gf2.py grid.py un
     views.py warmup.py)
 DEMO_OUT ?= demo-out
 
-.PHONY: all test lint typecheck pytest demo bench clean venv
+.PHONY: all test lint typecheck pytest demo bench clean venv extras
 
 all: test
 
@@ -43,6 +45,11 @@ test: lint typecheck pytest
 
 demo: $(KERNELS)
 	PATH=$(abspath $(BIN)):$$PATH DEMO_OUT=$(DEMO_OUT) ./scripts/demo.sh
+
+# One install per program (#20): fresh venvs with only [daemon] and only [trainer] run
+# their programs (a few minutes; needs no .venv; CI runs it after make test).
+extras:
+	./scripts/check_extras.sh
 
 bench: $(KERNELS)
 	for b in bench/*_bench.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done

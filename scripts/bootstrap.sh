@@ -2,7 +2,8 @@
 # Create/refresh the project's virtual environment idempotently.
 # Installs the apt package libusb-1.0-0 when missing (as root), pins torch to the
 # CPU wheel that lies on this machine's disk, then installs the project with its
-# dev extras in editable mode and compiles the numba kernels (trainer.topology.warmup).
+# dev extra in editable mode (dev = all, i.e. the daemon and trainer extras, plus the
+# test and lint tools) and compiles the numba kernels (trainer.topology.warmup).
 set -euo pipefail
 VENV=${VENV:-.venv}
 PYTHON=${PYTHON:-python3}
