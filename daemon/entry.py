@@ -23,6 +23,7 @@ REQUIRES: Mapping[str, str] = {
     "scipy": "scipy",
     "open3d": "open3d",
     "trimesh": "trimesh",
+    "networkx": "networkx",  # imported by trimesh (split, fill_holes), not by the daemon
     "manifold3d": "manifold3d",
     "pymeshfix": "pymeshfix",
     "foxglove-sdk": "foxglove",

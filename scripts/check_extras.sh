@@ -35,6 +35,9 @@ if [ -z "${CHECK_EXTRAS_TMP:-}" ]; then
 fi
 TMP=$(mktemp -d "$CHECK_EXTRAS_TMP/check-extras.XXXXXX")
 export TMPDIR=$TMP  # pip's build and unpack directories too
+# the catalogue's mesh cache (default ~/.cache/topo-nbv) is shared between installs: the
+# daemon's venv builds its own meshes
+export TOPO_NBV_CACHE_DIR=$TMP/mesh-cache
 if [ "${KEEP:-0}" = "1" ]; then
   trap 'echo "check_extras: kept $TMP"' EXIT
 else
@@ -102,6 +105,9 @@ daemon_checks() {
   local fw samples
   fw=$(installed firmware_config)
   samples=$(installed recordings)/samples
+
+  step "daemon: every catalogue object's mesh builds"
+  "$PY" -c 'from daemon.sim import catalogue as c; [c.mesh_arrays(n) for n in c.object_names()]'
 
   step "daemon: nbv-capture run --sim (5 poses of the mug, 848x480)"
   "$BIN/nbv-capture" run --sim --object mug --poses 5 --out "$TMP/captures" \
