@@ -25,6 +25,56 @@ MAX_COUNT = 10**7  # cycles, batches: more would run for months
 SEED = click.IntRange(0, 2**63 - 1)  # what torch.manual_seed takes
 
 
+def _config_default(config: str, path: str) -> Any:
+    """The default of ``TrainConfig``'s or ``EvalConfig``'s field ``path`` (``a.b`` for
+    nested configs), read from the dataclass itself."""
+    from trainer.policy import config as module
+
+    obj: Any = getattr(module, config)
+    for part in path.split("."):
+        f = {x.name: x for x in dataclasses.fields(obj)}[part]
+        if f.default is not dataclasses.MISSING:
+            obj = f.default
+        elif f.default_factory is not dataclasses.MISSING:
+            obj = f.default_factory()
+        else:  # pragma: no cover - only fields with defaults are named
+            raise KeyError(path)
+    return obj
+
+
+def _show(value: Any) -> str:
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, tuple):
+        return ",".join(map(str, value)) if value else "all"
+    return f"{value:g}" if isinstance(value, float) else str(value)
+
+
+class ConfigOption(click.Option):
+    """An option whose default is a field of the stage's config dataclass: the command
+    passes None on (the config keeps its own default) and ``--help`` shows that default,
+    read from the dataclass when the help is printed, so each default is written once."""
+
+    def __init__(self, *args: Any, config: str, field: str, **kwargs: Any) -> None:
+        self.config_field = (config, field)
+        super().__init__(*args, **kwargs)
+
+    def get_help_record(self, ctx: click.Context) -> tuple[str, str] | None:
+        rec = super().get_help_record(ctx)
+        if rec is None:
+            return None
+        names, text = rec
+        return names, f"{text} [default: {_show(_config_default(*self.config_field))}]"
+
+
+def _train(field: str) -> dict[str, Any]:
+    return {"cls": ConfigOption, "config": "TrainConfig", "field": field, "default": None}
+
+
+def _eval(field: str) -> dict[str, Any]:
+    return {"cls": ConfigOption, "config": "EvalConfig", "field": field, "default": None}
+
+
 def _csv(value: str | None) -> tuple[str, ...] | None:
     if value is None:
         return None
@@ -56,52 +106,57 @@ def _train_options(f: Callable[..., Any]) -> Callable[..., Any]:
                           ".npz). Required unless --resume."),
         click.option("-o", "--out", type=click.Path(path_type=Path), required=True,
                      help="Checkpoint file to write (or to continue with --resume)."),
-        click.option("--mode", type=click.Choice(["paper", "online"]), default=None,
+        click.option("--mode", type=click.Choice(["paper", "online"]),
                      help="paper: the paper's protocol, trained on the rewards of all "
-                          "actions (default). online: a true bandit, only the reward of "
-                          "the action taken, epsilon-greedy."),
-        click.option("--cycles", type=click.IntRange(1, MAX_COUNT), default=None,
-                     help="Train/test cycles [1000]."),
-        click.option("--train-batches", type=click.IntRange(1, MAX_COUNT), default=None,
-                     help="Training batches per cycle [512]."),
-        click.option("--test-batches", type=click.IntRange(1, MAX_COUNT), default=None,
-                     help="Test batches per cycle, epsilon = 0 [512]."),
-        click.option("--batch-size", type=click.IntRange(1, MAX_COUNT), default=None,
-                     help="States per batch [64]."),
-        click.option("--lr", "learning_rate", type=FiniteFloat(), default=None,
-                     help="Adam learning rate [1e-3]."),
-        click.option("--weight-decay", type=FiniteFloat(), default=None,
-                     help="L2 regularisation (Adam weight decay) [1e-4]."),
-        click.option("--hidden", type=str, default=None,
-                     help="Hidden layer sizes, comma-separated [64,128]."),
-        click.option("--dropout", type=FiniteFloat(), default=None, help="Dropout rate [0.2]."),
-        click.option("--alpha", type=FiniteFloat(), default=None,
-                     help="Weight of beta1 against beta0 in the value V [0.15]."),
-        click.option("--seed", type=SEED, default=None, help="Seed of every RNG [0]."),
-        click.option("--threads", "num_threads", type=click.IntRange(1, 1024), default=None,
-                     help="torch CPU threads [1: fastest for this small network]."),
+                          "actions. online: a true bandit, only the reward of "
+                          "the action taken, epsilon-greedy.", **_train("mode")),
+        click.option("--cycles", type=click.IntRange(1, MAX_COUNT),
+                     help="Train/test cycles.", **_train("cycles")),
+        click.option("--train-batches", type=click.IntRange(1, MAX_COUNT),
+                     help="Training batches per cycle.", **_train("train_batches")),
+        click.option("--test-batches", type=click.IntRange(1, MAX_COUNT),
+                     help="Test batches per cycle, epsilon = 0.", **_train("test_batches")),
+        click.option("--batch-size", type=click.IntRange(1, MAX_COUNT),
+                     help="States per batch.", **_train("batch_size")),
+        click.option("--lr", "learning_rate", type=FiniteFloat(),
+                     help="Adam learning rate.", **_train("learning_rate")),
+        click.option("--weight-decay", type=FiniteFloat(),
+                     help="L2 regularisation (Adam weight decay).", **_train("weight_decay")),
+        click.option("--hidden", type=str,
+                     help="Hidden layer sizes, comma-separated.",
+                     **_train("network.hidden_sizes")),
+        click.option("--dropout", type=FiniteFloat(), help="Dropout rate.",
+                     **_train("network.dropout")),
+        click.option("--alpha", type=FiniteFloat(),
+                     help="Weight of beta1 against beta0 in the value V.", **_train("alpha")),
+        click.option("--seed", type=SEED, help="Seed of every RNG.", **_train("seed")),
+        click.option("--threads", "num_threads", type=click.IntRange(1, 1024),
+                     help="torch CPU threads (1 is the fastest for this small network).",
+                     **_train("num_threads")),
         click.option("--objects", type=str, default=None,
                      help="Comma-separated objects to train on [all but held-out]."),
         click.option("--heldout-objects", type=str, default=None,
                      help="Comma-separated objects kept out of training (evaluated as "
                           "held-out objects)."),
-        click.option("--heldout-view-fraction", type=FiniteFloat(), default=None,
-                     help="Fraction of each training object's initial views held out [0.2]."),
-        click.option("--test-on", type=click.Choice(["heldout_views", "train"]), default=None,
-                     help="States of the per-cycle test batches [heldout_views]."),
-        click.option("--epsilon-start", type=FiniteFloat(), default=None,
-                     help="Online mode: initial epsilon [1]."),
-        click.option("--epsilon-end", type=FiniteFloat(), default=None,
-                     help="Online mode: final epsilon [0]."),
-        click.option("--epsilon-decay-fraction", type=FiniteFloat(), default=None,
+        click.option("--heldout-view-fraction", type=FiniteFloat(),
+                     help="Fraction of each training object's initial views held out.",
+                     **_train("split.heldout_view_fraction")),
+        click.option("--test-on", type=click.Choice(["heldout_views", "train"]),
+                     help="States of the per-cycle test batches.", **_train("test_on")),
+        click.option("--epsilon-start", type=FiniteFloat(),
+                     help="Online mode: initial epsilon.", **_train("epsilon.start")),
+        click.option("--epsilon-end", type=FiniteFloat(),
+                     help="Online mode: final epsilon.", **_train("epsilon.end")),
+        click.option("--epsilon-decay-fraction", type=FiniteFloat(),
                      help="Online mode: share of all training batches over which epsilon "
-                          "decays [0.8]."),
+                          "decays.", **_train("epsilon.decay_fraction")),
         click.option("--epsilon-schedule", type=click.Choice(["linear", "exponential"]),
-                     default=None, help="Online mode: shape of the decay [linear]."),
-        click.option("--allow-same-view/--no-same-view", default=None,
-                     help="Whether the initial bucket itself may be chosen [no]."),
-        click.option("--checkpoint-every", type=click.IntRange(1, MAX_COUNT), default=None,
-                     help="Save the checkpoint every N cycles [25]."),
+                     help="Online mode: shape of the decay.", **_train("epsilon.kind")),
+        click.option("--allow-same-view/--no-same-view",
+                     help="Whether the initial bucket itself may be chosen.",
+                     **_train("allow_same_view")),
+        click.option("--checkpoint-every", type=click.IntRange(1, MAX_COUNT),
+                     help="Save the checkpoint every N cycles.", **_train("checkpoint_every")),
         click.option("--resume", is_flag=True,
                      help="Continue the run saved in --out with its configuration; "
                           "--cycles may extend it (online mode: the epsilon schedule then "
@@ -194,25 +249,30 @@ def train_cmd(**kw: Any) -> None:
               help="TUR view store: enables the new-surface baseline and coverage gain.")
 @click.option("-o", "--out", type=click.Path(path_type=Path), default=None,
               help="Directory for report.md, metrics.json and the plots.")
-@click.option("--splits", type=str, default=None,
-              help="Comma-separated: train, heldout_views, heldout_objects [all].")
-@click.option("--baselines", type=str, default=None,
-              help="Comma-separated: random, best_fixed, offset, new_surface [all].")
-@click.option("--offset-yaw-deg", type=FiniteFloat(), default=None,
-              help="Offset baseline: yaw offset from the initial view [180].")
-@click.option("--offset-pitch-deg", type=FiniteFloat(), default=None,
-              help="Offset baseline: pitch offset from the initial view [0].")
-@click.option("--new-surface-distance", "new_surface_distance_m", type=FiniteFloat(), default=None,
-              help="New-surface baseline: a point is new farther than this, m [0.002].")
-@click.option("--coverage-voxel", "coverage_voxel_m", type=FiniteFloat(), default=None,
-              help="Coverage gain: voxel size of the surface, m [0.005].")
-@click.option("--top-k", type=click.IntRange(min=1), default=None,
-              help="k of the top-k hit rate [5].")
+@click.option("--splits", type=str,
+              help="Comma-separated, of train, heldout_views, heldout_objects.",
+              **_eval("splits"))
+@click.option("--baselines", type=str,
+              help="Comma-separated, of random, best_fixed, offset, new_surface.",
+              **_eval("baselines"))
+@click.option("--offset-yaw-deg", type=FiniteFloat(),
+              help="Offset baseline: yaw offset from the initial view.",
+              **_eval("offset_yaw_deg"))
+@click.option("--offset-pitch-deg", type=FiniteFloat(),
+              help="Offset baseline: pitch offset from the initial view.",
+              **_eval("offset_pitch_deg"))
+@click.option("--new-surface-distance", "new_surface_distance_m", type=FiniteFloat(),
+              help="New-surface baseline: a point is new farther than this, m.",
+              **_eval("new_surface_distance_m"))
+@click.option("--coverage-voxel", "coverage_voxel_m", type=FiniteFloat(),
+              help="Coverage gain: voxel size of the surface, m.", **_eval("coverage_voxel_m"))
+@click.option("--top-k", type=click.IntRange(min=1),
+              help="k of the top-k hit rate.", **_eval("top_k"))
 @click.option("--max-states", "max_states_per_split", type=click.IntRange(min=1), default=None,
               help="Evaluate at most this many (seeded) states per split [all].")
-@click.option("--heatmaps", "n_heatmaps", type=click.IntRange(0, 1000), default=None,
-              help="Heatmaps of sample states in the report [4].")
-@click.option("--seed", type=SEED, default=None, help="Seed (random baseline, samples) [0].")
+@click.option("--heatmaps", "n_heatmaps", type=click.IntRange(0, 1000),
+              help="Heatmaps of sample states in the report.", **_eval("n_heatmaps"))
+@click.option("--seed", type=SEED, help="Seed (random baseline, samples).", **_eval("seed"))
 @click.option("--json", "as_json", is_flag=True, help="Print metrics as JSON.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar.")
 def eval_cmd(model: Path, as_json: bool, quiet: bool, **kw: Any) -> None:

@@ -219,3 +219,53 @@ class TrainConfig:
 
     def with_(self, **changes: Any) -> TrainConfig:
         return replace(self, **changes)
+
+
+SPLITS = ("train", "heldout_views", "heldout_objects")
+SPLIT_DESCRIPTIONS = {
+    "train": "training states (initial views the policy was trained on)",
+    "heldout_views": "held-out initial views of the training objects",
+    "heldout_objects": "objects the policy was not trained on",
+}
+
+#: The evaluation's baselines (:mod:`trainer.policy.baselines`), by their option names.
+BASELINE_NAMES = ("random", "best_fixed", "offset", "new_surface")
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """What to evaluate, against which baselines, and where the report goes."""
+
+    model: Path
+    db: Path | None = None  # default: the tables the model was trained on
+    view_store: Path | None = None  # registered views: new-surface baseline, coverage gain
+    out_dir: Path | None = None  # write report.md, metrics.json and plots here
+    splits: tuple[str, ...] = SPLITS
+    baselines: tuple[str, ...] = BASELINE_NAMES
+    offset_yaw_deg: float = 180.0
+    offset_pitch_deg: float = 0.0
+    new_surface_distance_m: float = 0.002
+    new_surface_sample_points: int = 1000
+    coverage_voxel_m: float = 0.005
+    top_k: int = 5
+    max_states_per_split: int | None = None  # seeded subset (the same for every method)
+    n_heatmaps: int = 4
+    seed: int = 0
+    show_progress: bool = True
+
+    def __post_init__(self) -> None:
+        bad = [s for s in self.splits if s not in SPLITS]
+        if bad:
+            raise ConfigError(f"unknown splits {bad}; choose from {list(SPLITS)}")
+        bad = [b for b in self.baselines if b not in BASELINE_NAMES]
+        if bad:
+            raise ConfigError(f"unknown baselines {bad}; choose from {list(BASELINE_NAMES)}")
+        if self.top_k < 1:
+            raise ConfigError(f"top_k must be >= 1, got {self.top_k}")
+        for name in ("new_surface_distance_m", "coverage_voxel_m"):
+            if getattr(self, name) <= 0.0:
+                raise ConfigError(f"{name} must be > 0, got {getattr(self, name)}")
+        if self.max_states_per_split is not None and self.max_states_per_split < 1:
+            raise ConfigError(
+                f"max_states_per_split must be >= 1, got {self.max_states_per_split}"
+            )

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Mapping
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -21,9 +20,8 @@ import torch
 from numpy.typing import NDArray
 from tqdm import tqdm
 
-from trainer.errors import ConfigError, DataError
+from trainer.errors import DataError
 from trainer.policy.baselines import (
-    BASELINE_NAMES,
     Baseline,
     BestFixedBaseline,
     NewSurfaceBaseline,
@@ -31,12 +29,12 @@ from trainer.policy.baselines import (
     RandomBaseline,
 )
 from trainer.policy.checkpoint import Checkpoint
+from trainer.policy.config import EvalConfig
 from trainer.policy.dataset import StateSet, build_states, encode_states, load_tables
 from trainer.policy.geometry import angle_matrix_deg, coverage_gain_matrix
 from trainer.policy.metrics import MethodMetrics, choose, compute_metrics
 from trainer.policy.results import (
     SPLIT_DESCRIPTIONS,
-    SPLITS,
     EvalReport,
     HeatmapSample,
     PaperReference,
@@ -48,45 +46,6 @@ from trainer.tables import ObjectTable
 log = logging.getLogger(__name__)
 
 Clouds = Mapping[str, Mapping[int, NDArray[np.float32]]]  # object -> bucket -> cloud
-
-
-@dataclass(frozen=True)
-class EvalConfig:
-    """What to evaluate, against which baselines, and where the report goes."""
-
-    model: Path
-    db: Path | None = None  # default: the tables the model was trained on
-    view_store: Path | None = None  # registered views: new-surface baseline, coverage gain
-    out_dir: Path | None = None  # write report.md, metrics.json and plots here
-    splits: tuple[str, ...] = SPLITS
-    baselines: tuple[str, ...] = BASELINE_NAMES
-    offset_yaw_deg: float = 180.0
-    offset_pitch_deg: float = 0.0
-    new_surface_distance_m: float = 0.002
-    new_surface_sample_points: int = 1000
-    coverage_voxel_m: float = 0.005
-    top_k: int = 5
-    max_states_per_split: int | None = None  # seeded subset (the same for every method)
-    n_heatmaps: int = 4
-    seed: int = 0
-    show_progress: bool = True
-
-    def __post_init__(self) -> None:
-        bad = [s for s in self.splits if s not in SPLITS]
-        if bad:
-            raise ConfigError(f"unknown splits {bad}; choose from {list(SPLITS)}")
-        bad = [b for b in self.baselines if b not in BASELINE_NAMES]
-        if bad:
-            raise ConfigError(f"unknown baselines {bad}; choose from {list(BASELINE_NAMES)}")
-        if self.top_k < 1:
-            raise ConfigError(f"top_k must be >= 1, got {self.top_k}")
-        for name in ("new_surface_distance_m", "coverage_voxel_m"):
-            if getattr(self, name) <= 0.0:
-                raise ConfigError(f"{name} must be > 0, got {getattr(self, name)}")
-        if self.max_states_per_split is not None and self.max_states_per_split < 1:
-            raise ConfigError(
-                f"max_states_per_split must be >= 1, got {self.max_states_per_split}"
-            )
 
 
 # --------------------------------------------------------------------------- running

@@ -6,17 +6,14 @@ from __future__ import annotations
 import json
 import math
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from trainer.policy.checkpoint import CycleRecord
+from trainer.policy.config import SPLIT_DESCRIPTIONS, SPLITS  # noqa: F401  (re-exported)
 from trainer.policy.metrics import MethodMetrics
 
-SPLITS = ("train", "heldout_views", "heldout_objects")
-SPLIT_DESCRIPTIONS = {
-    "train": "training states (initial views the policy was trained on)",
-    "heldout_views": "held-out initial views of the training objects",
-    "heldout_objects": "objects the policy was not trained on",
-}
+if TYPE_CHECKING:
+    from trainer.policy.checkpoint import CycleRecord
+
 
 
 @dataclass(frozen=True)
