@@ -4,18 +4,24 @@
 #   1. builds the project's wheel once from a copy of the working tree (tracked and
 #      untracked files, not the ignored ones), so that nothing is written here and no
 #      venv can import from the checkout;
-#   2. daemon: a fresh venv with only topo-nbv[daemon]: torch, numba and scikit-learn are
-#      absent; `nbv-capture run --sim` records 5 poses of the mug; `nbv-rec ls`, `verify`
-#      and `export` read them; `nbv-train` refuses with the 'trainer' extra's message;
-#   3. trainer: a fresh venv with torch==2.13.0 (pinned and first: an unpinned torch pulls
+#   2. base: a fresh venv with topo-nbv alone (the recording format): `nbv-rec ls`,
+#      `verify`, `info` and `plot` work on the installed sample recording; `nbv-rec
+#      export` (open3d), `nbv-capture` and `nbv-train` refuse, naming their extras;
+#   3. daemon: a fresh venv with only topo-nbv[daemon]: torch, numba and scikit-learn are
+#      absent; every catalogue mesh builds; `nbv-capture run --sim` records 5 poses of the
+#      mug; `nbv-rec ls`, `verify` and `export` read them; `nbv-train` refuses with the
+#      'trainer' extra's message;
+#   4. trainer: a fresh venv with torch==2.13.0 (pinned and first: an unpinned torch pulls
 #      a multi-GB CUDA build) and topo-nbv[trainer]: dynamixel-sdk and pyrealsense2 are
 #      absent; `nbv-train views build` on the installed sample recording, `nbv-rec export`
-#      of one of its clouds and `nbv-train betti` on it work; `nbv-capture` refuses with
-#      the 'daemon' extra's message.
+#      of one of its clouds and `nbv-train betti` on it work, and `nbv-train predict` with
+#      the shipped model when the wheel has one (trainer/pretrained/*.npz); `nbv-capture`
+#      refuses with the 'daemon' extra's message.
 #
 # The venvs are plain `python3 -m venv` (no system site packages) under a temporary
-# directory, removed at the end (KEEP=1 keeps it and prints where). The two venvs install
-# at the same time (pip is mostly one core and the disk); pip's cache (or a local index)
+# directory, removed at the end (KEEP=1 keeps it and prints where). The trainer's venv
+# installs while the base's and the daemon's are checked (pip is mostly one core and the
+# disk); pip's cache (or a local index)
 # saves the downloads, --no-compile the byte-compilation of what is installed.
 # REF=HEAD checks a commit (git archive) instead of the working tree.
 #   PYTHON=python3.11 KEEP=1 REF=HEAD ./scripts/check_extras.sh
@@ -95,7 +101,32 @@ WHEEL=$(ls "$TMP"/dist/topo_nbv-*.whl)
 step ""
 cd "$TMP"  # no checkout on the path: the programs run from site-packages
 
+base_checks() {
+  step "base: venv, pip install topo-nbv (no extra)"
+  "$PYTHON" -m venv "$TMP/base"
+  BIN=$TMP/base/bin PY=$TMP/base/bin/python
+  quiet "$PY" -m pip install "${PIP_OPTS[@]}" "$WHEEL"
+
+  step "base: nbv-rec ls, verify, info, plot (the installed sample)"
+  local samples
+  samples=$(installed recordings)/samples
+  "$BIN/nbv-rec" ls "$samples" >/dev/null
+  "$BIN/nbv-rec" verify "$samples" >/dev/null
+  "$BIN/nbv-rec" info "$samples" >/dev/null
+  "$BIN/nbv-rec" plot "$samples" -o "$TMP/sample-poses.png" >/dev/null
+  local out code=0
+  out=$("$BIN/nbv-rec" export "$(session "$samples/mug")" --capture 0 --format ply \
+    -o "$TMP/base.ply" 2>&1) || code=$?
+  case "$code $out" in
+    "2 nbv-rec export needs the 'daemon' or 'trainer' extras"*) echo "  nbv-rec export: $out" ;;
+    *) fail "nbv-rec export without open3d: exit $code: $out" ;;
+  esac
+  refuses nbv-capture daemon
+  refuses nbv-train trainer
+}
+
 daemon_checks() {
+  base_checks
   BIN=$TMP/daemon/bin PY=$TMP/daemon/bin/python
   step "daemon: pip install topo-nbv[daemon]"
   quiet "$PY" -m pip install "${PIP_OPTS[@]}" "$WHEEL[daemon]"
@@ -169,5 +200,5 @@ cat "$TMP/trainer.log"
 [ "$daemon_ok" = 0 ] || fail "the daemon's checks (exit $daemon_ok)"
 [ "$trainer_ok" = 0 ] || fail "the trainer's checks (exit $trainer_ok)"
 
-echo "check_extras: daemon venv $(du -sh "$TMP/daemon" | cut -f1), trainer venv $(du -sh "$TMP/trainer" | cut -f1)"
+echo "check_extras: venvs: base $(du -sh "$TMP/base" | cut -f1), daemon $(du -sh "$TMP/daemon" | cut -f1), trainer $(du -sh "$TMP/trainer" | cut -f1)"
 echo "check_extras: passed in $(( $(date +%s) - start )) s"
