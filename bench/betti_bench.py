@@ -41,10 +41,10 @@ from scipy.sparse import coo_matrix
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # for bench.simviews
 
 from bench.machine import describe_machine
+from trainer.testing.surfaces import torus_cloud
 from trainer.topology import DEFAULT_RADII_M, BettiNumbers, compute_betti
 from trainer.topology.edges import as_points, candidate_pairs, edge_lengths, edge_levels
 from trainer.topology.reference import ripser_betti_raw
-from trainer.topology.synthetic import torus_cloud
 
 R = DEFAULT_RADII_M
 

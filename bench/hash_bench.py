@@ -46,8 +46,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from bench.machine import describe_machine
 from bench.simviews import PLACEMENTS, SimViews, SimViewsConfig, load_views
 from trainer.hashtable import HashConfig, HashDB, LocalPoolExecutor, run
-from trainer.hashtable.synthetic import ArraySource, save_array_views
 from trainer.hashtable.tasks import clear_caches, prepare_object_views, warm_up
+from trainer.testing.view_sources import ArraySource, save_array_views
 from trainer.topology import DEFAULT_RADII_M
 from trainer.topology.edges import as_points, build_edges
 

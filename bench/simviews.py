@@ -49,7 +49,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from trainer.actions import ActionGrid
-from trainer.hashtable.synthetic import pack_clouds, unpack_clouds
+from trainer.testing.view_sources import pack_clouds, unpack_clouds
 from trainer.tur.transform import apply
 from trainer.tur.union import UnionConfig, filter_cloud
 

@@ -126,7 +126,7 @@ def help_commands() -> list[list[str]]:
 def _cloud(path: Path, n: int) -> None:
     import numpy as np
 
-    from trainer.topology.synthetic import torus_cloud
+    from trainer.testing.surfaces import torus_cloud
 
     np.save(path, torus_cloud(n, np.random.default_rng(0)))
 

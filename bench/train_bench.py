@@ -2,7 +2,7 @@
 
 The paper's protocol is 1,000 cycles of 512 training batches then 512 test batches of
 64 states. Target: the full protocol in under 15 minutes on this machine. The tables are
-synthetic (:mod:`trainer.policy.synthetic`) with the paper's shape: 7 objects x 200
+synthetic (:mod:`trainer.testing.tables`) with the paper's shape: 7 objects x 200
 actions x 3 radii. Wall time depends on what else runs on the machine, so the load
 average and the process CPU time are printed too (CPU time ~ wall time on an idle core).
 
@@ -23,8 +23,8 @@ import torch
 
 from trainer.actions import ActionGrid
 from trainer.policy.config import Mode, TrainConfig
-from trainer.policy.synthetic import synthetic_tables
 from trainer.policy.train import TrainingLoop, prepare
+from trainer.testing.tables import synthetic_tables
 
 PAPER_CYCLES = 1000
 PAPER_BATCHES = 512

@@ -24,10 +24,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from trainer.actions import ActionGrid
+from trainer.testing.rig import SyntheticRig, block_with_hole, pose_error
 from trainer.tur.config import TurConfig
 from trainer.tur.multiview import MultiviewConfig
 from trainer.tur.registration import RegistrationConfig, prepare, register
-from trainer.tur.synthetic import SyntheticRig, block_with_hole, pose_error
 from trainer.tur.transform import (
     camera_position_object_m,
     invert,

@@ -45,6 +45,7 @@ def test_the_contracts_hold(copy: Path) -> None:
     ("trainer/tur/union.py", "import trainer.views.store", "registration library below"),
     ("daemon/camera/driver.py", "import daemon.sim.camera", "daemon"),
     ("trainer/policy/results.py", "import trainer.policy.evaluate", "no import circles"),
+    ("trainer/policy/train.py", "import trainer.testing.tables", "synthetic test data"),
 ])
 def test_a_deliberate_violation_breaks_its_contract(copy: Path, module: str, line: str,
                                                     contract: str) -> None:

@@ -37,9 +37,16 @@ import trainer.entry
 ROOT = Path(__file__).resolve().parents[1]
 PYPROJECT = tomllib.loads((ROOT / "pyproject.toml").read_text(encoding="utf-8"))
 OWN = {"daemon", "recordings", "trainer", "firmware_config"}
-# Modules of a package that only tests and benchmarks import, with what they may need
-# beyond the program's list (the dev extra has it).
-DEV_ONLY = {"trainer/topology/reference.py": {"ripser"}}
+# Modules (a file, or a directory ending in /) that only tests and benchmarks import,
+# with what they may need beyond the program's list (the dev extra has it): the Betti
+# engine's reference (ripser.py) and the synthetic test data (trimesh meshes).
+DEV_ONLY = {"trainer/topology/reference.py": {"ripser"},
+            "trainer/testing/": {"trimesh", "ripser"}}
+
+
+def _dev_only(rel: str) -> set[str]:
+    return {m for key, mods in DEV_ONLY.items()
+            if rel == key or (key.endswith("/") and rel.startswith(key)) for m in mods}
 
 
 # --------------------------------------------------------------------------- helpers
@@ -264,7 +271,7 @@ def test_the_code_imports_only_its_lists(package: str, allowed: set[str]) -> Non
         rel = path.relative_to(ROOT).as_posix()
         if rel.startswith("recordings/samples/"):  # the sample's maker: not in the wheel
             continue
-        extra = allowed | DEV_ONLY.get(rel, set())
+        extra = allowed | _dev_only(rel)
         for top in _third_party_imports(path):
             if top not in extra:
                 stray.setdefault(top, set()).add(rel)
@@ -283,12 +290,12 @@ def _own_imports(path: Path) -> Iterator[str]:
 
 
 def test_the_dev_only_modules_stay_out_of_the_programs() -> None:
-    for rel in DEV_ONLY:
-        module = rel.removesuffix(".py").replace("/", ".")
-        users = [path.relative_to(ROOT).as_posix()
-                 for path in sorted((ROOT / rel.split("/")[0]).rglob("*.py"))
-                 if path.relative_to(ROOT).as_posix() != rel
-                 and module in set(_own_imports(path))]
+    for key in DEV_ONLY:
+        module = key.removesuffix("/").removesuffix(".py").replace("/", ".")
+        users = [rel for path in sorted((ROOT / key.split("/")[0]).rglob("*.py"))
+                 if not _dev_only(rel := path.relative_to(ROOT).as_posix())
+                 and any(name == module or name.startswith(module + ".")
+                         for name in _own_imports(path))]
         assert users == [], f"{module} (dev only) is imported by {users}"
 
 

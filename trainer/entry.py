@@ -21,7 +21,6 @@ REQUIRES: Mapping[str, str] = {
     "torch": "torch",
     "numba": "numba",
     "scikit-learn": "sklearn",
-    "trimesh": "trimesh",
     "dask": "distributed",  # dask[distributed]: the distributed package
 }
 

@@ -187,7 +187,7 @@ def test_foreign_sqlite_file_is_refused_untouched(tmp_path: Path) -> None:
 
 
 def test_unwritable_default_view_store_is_a_message(tmp_path: Path) -> None:
-    from trainer.tur.synthetic import PinholeCamera, SyntheticRig, block_with_hole, write_session
+    from trainer.testing.rig import PinholeCamera, SyntheticRig, block_with_hole, write_session
 
     rec = tmp_path / "rec"
     scene = SyntheticRig(block_with_hole(), camera=PinholeCamera(stride=16))

@@ -18,9 +18,9 @@ from trainer.policy.dataset import build_states, encode_states, save_tables_npz
 from trainer.policy.evaluate import EvalConfig, evaluate
 from trainer.policy.geometry import angle_matrix_deg
 from trainer.policy.report import render_markdown, write_report
-from trainer.policy.synthetic import synthetic_tables, synthetic_views
 from trainer.policy.train import greedy_values, train
 from trainer.tables import ObjectTable
+from trainer.testing.tables import synthetic_tables, synthetic_views
 
 GRID = ActionGrid()
 
@@ -142,7 +142,7 @@ def test_cli_train_eval_predict(tmp_path: Path, monkeypatch: pytest.MonkeyPatch)
 def test_run_with_a_real_view_store(tmp_path: Path) -> None:
     """Coverage gain and the new-surface baseline from views built by TUR."""
     from trainer.policy.evaluate import run
-    from trainer.tur.synthetic import PinholeCamera, SyntheticRig, block_with_hole, write_session
+    from trainer.testing.rig import PinholeCamera, SyntheticRig, block_with_hole, write_session
     from trainer.views.build import ViewStoreConfig, build_views
     from trainer.views.store import ViewStore
 

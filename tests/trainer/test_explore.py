@@ -209,8 +209,8 @@ def test_server_killed_mid_episode_stops_the_explorer_and_resume_completes(
 @pytest.fixture(scope="module")
 def model(tmp_path_factory: pytest.TempPathFactory) -> Path:
     from trainer.policy.config import TrainConfig
-    from trainer.policy.synthetic import synthetic_tables
     from trainer.policy.train import train
+    from trainer.testing.tables import synthetic_tables
 
     tmp = tmp_path_factory.mktemp("explore-model")
     grid = ActionGrid(8, 4)

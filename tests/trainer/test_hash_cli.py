@@ -11,8 +11,8 @@ from click.testing import CliRunner
 from trainer.actions import ActionGrid
 from trainer.cli import main
 from trainer.hashtable import load_tables
+from trainer.testing.rig import PinholeCamera, SyntheticRig, block_with_hole, write_session
 from trainer.topology import compute_betti
-from trainer.tur.synthetic import PinholeCamera, SyntheticRig, block_with_hole, write_session
 from trainer.views.store import ViewStore
 
 GRID = ActionGrid()

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from trainer.hashtable import HashConfig, load_tables, run
-from trainer.hashtable.synthetic import SyntheticSource
+from trainer.testing.view_sources import SyntheticSource
 from trainer.topology import compute_betti
 
 SOURCE = SyntheticSource(objects=("torus",), n_yaw=4, n_pitch=3, points_per_view=700)
@@ -24,7 +24,7 @@ CHILD = """
 import sys
 from pathlib import Path
 from trainer.hashtable import HashConfig, run
-from trainer.hashtable.synthetic import SyntheticSource
+from trainer.testing.view_sources import SyntheticSource
 src = SyntheticSource(objects=("torus",), n_yaw=4, n_pitch=3, points_per_view=700)
 run(HashConfig(src, Path(sys.argv[1]), workers=1, commit_every=4, progress=False))
 """

@@ -10,7 +10,7 @@ import pytest
 
 from trainer.errors import ConfigError, DataError
 from trainer.hashtable import HashConfig, HashDB, SerialExecutor, load_tables, run, tasks
-from trainer.hashtable.synthetic import SyntheticSource
+from trainer.testing.view_sources import SyntheticSource
 from trainer.topology import compute_betti
 from trainer.topology.reference import ripser_betti
 from trainer.topology.views import prepare_view

@@ -12,7 +12,7 @@ from mcap.reader import make_reader
 from recordings.layout import list_segments
 from recordings.reader import read_file
 from trainer.errors import DataError
-from trainer.tur.synthetic import PinholeCamera, SyntheticRig, block_with_hole, write_session
+from trainer.testing.rig import PinholeCamera, SyntheticRig, block_with_hole, write_session
 from trainer.views.ingest import IngestConfig, ingest, load_clouds
 
 CAM = PinholeCamera(stride=8)  # a few hundred points per view: fast files

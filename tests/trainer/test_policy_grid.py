@@ -11,9 +11,9 @@ from recordings.rig import RigGeometry
 from trainer.actions import ActionGrid
 from trainer.errors import ConfigError
 from trainer.policy.config import TrainConfig
-from trainer.policy.synthetic import synthetic_tables
 from trainer.policy.train import adopt_table_grid, train
 from trainer.tables import ObjectTable
+from trainer.testing.tables import synthetic_tables
 
 
 def _with_grid(grid: ActionGrid, seed: int = 0) -> dict[str, ObjectTable]:

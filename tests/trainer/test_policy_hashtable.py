@@ -9,7 +9,6 @@ import pytest
 
 from trainer.hashtable import HashConfig, load_tables
 from trainer.hashtable import run as hash_run
-from trainer.hashtable.synthetic import SyntheticSource
 from trainer.policy.checkpoint import Checkpoint
 from trainer.policy.config import SplitConfig, TrainConfig
 from trainer.policy.dataset import table_voxel_size_m
@@ -17,6 +16,7 @@ from trainer.policy.evaluate import EvalConfig
 from trainer.policy.evaluate import run as eval_run
 from trainer.policy.predict import NbvPredictor
 from trainer.policy.train import run as train_run
+from trainer.testing.view_sources import SyntheticSource
 
 SOURCE = SyntheticSource(objects=("torus", "box"), n_yaw=4, n_pitch=2, points_per_view=400)
 

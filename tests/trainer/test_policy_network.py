@@ -13,7 +13,7 @@ from trainer.errors import ConfigError
 from trainer.policy.config import NetworkConfig, ObservationConfig, SplitConfig, TrainConfig
 from trainer.policy.dataset import build_states, encode_states, fit_normalisation
 from trainer.policy.network import PolicyNetwork, masked_argmax, masked_topk
-from trainer.policy.synthetic import synthetic_tables
+from trainer.testing.tables import synthetic_tables
 
 
 def test_shapes_and_layers() -> None:

@@ -16,9 +16,9 @@ from trainer.policy import train as train_mod
 from trainer.policy.checkpoint import Checkpoint, CycleRecord
 from trainer.policy.config import EpsilonConfig, SplitConfig, TrainConfig
 from trainer.policy.dataset import build_states, encode_states
-from trainer.policy.synthetic import planted_tables, synthetic_tables
 from trainer.policy.train import greedy_values, train
 from trainer.tables import ObjectTable
+from trainer.testing.tables import planted_tables, synthetic_tables
 
 GRID = ActionGrid()
 

@@ -21,9 +21,9 @@ from trainer.policy.checkpoint import Checkpoint
 from trainer.policy.config import TrainConfig
 from trainer.policy.dataset import build_states, encode_states
 from trainer.policy.predict import NbvPredictor
-from trainer.policy.synthetic import synthetic_tables
 from trainer.policy.train import greedy_values, train
 from trainer.tables import ObjectTable
+from trainer.testing.tables import synthetic_tables
 
 GRID = ActionGrid()
 

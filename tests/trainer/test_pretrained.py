@@ -362,8 +362,8 @@ def test_info_shows_the_metadata_of_both_kinds(sample_grid: ActionGrid, tmp_path
     assert [m["weighting"] for m in doc["members"]] == ["spread", "none"]
 
     from trainer.policy.config import TrainConfig
-    from trainer.policy.synthetic import synthetic_tables
     from trainer.policy.train import train
+    from trainer.testing.tables import synthetic_tables
 
     grid = ActionGrid(4, 2)
     cfg = TrainConfig(db=tmp_path / "t.npz", out=tmp_path / "m.pt", n_yaw=4, n_pitch=2,

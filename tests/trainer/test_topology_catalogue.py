@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from trainer.actions import ActionGrid
+from trainer.testing.rig import PinholeCamera, SyntheticRig
 from trainer.topology import compute_betti
 from trainer.topology.reference import ripser_betti
-from trainer.tur.synthetic import PinholeCamera, SyntheticRig
 from trainer.tur.transform import apply
 from trainer.tur.union import UnionConfig, filter_cloud
 

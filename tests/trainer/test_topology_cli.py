@@ -10,8 +10,8 @@ import pytest
 from click.testing import CliRunner
 
 from trainer.cli import main
+from trainer.testing.surfaces import torus_cloud
 from trainer.topology import compute_betti, topological_value
-from trainer.topology.synthetic import torus_cloud
 
 
 @pytest.fixture(scope="module")

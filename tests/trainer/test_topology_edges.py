@@ -11,6 +11,7 @@ import pytest
 from numpy.typing import NDArray
 
 from trainer.errors import DataError
+from trainer.testing.surfaces import torus_cloud
 from trainer.topology.edges import (
     _MAX_EDGES,
     EdgeSet,
@@ -27,7 +28,6 @@ from trainer.topology.grid import (
     morton_keys,
     squared_thresholds,
 )
-from trainer.topology.synthetic import torus_cloud
 
 RADII = (0.002, 0.003, 0.004)
 # binary fractions: lengths of grid steps equal these radii exactly

@@ -7,6 +7,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from trainer.testing.surfaces import (
+    box_with_holes_mesh,
+    mesh_cloud,
+    torus_cloud,
+    union_of_views,
+)
 from trainer.topology.edges import as_points, build_edges
 from trainer.topology.engine import (
     _betti_kernel,
@@ -16,12 +22,6 @@ from trainer.topology.engine import (
     compute_betti_per_radius,
 )
 from trainer.topology.reference import ripser_betti
-from trainer.topology.synthetic import (
-    box_with_holes_mesh,
-    mesh_cloud,
-    torus_cloud,
-    union_of_views,
-)
 from trainer.topology.union_find import find_or_zero
 
 RADII = (0.0015, 0.002, 0.0025, 0.003)

@@ -5,16 +5,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from trainer.topology import compute_betti
-from trainer.topology.engine import compute_betti_per_radius
-from trainer.topology.reference import ripser_betti, ripser_betti_raw
-from trainer.topology.synthetic import (
+from trainer.testing.surfaces import (
     box_with_holes_mesh,
     mesh_cloud,
     sphere_cloud,
     torus_cloud,
     union_of_views,
 )
+from trainer.topology import compute_betti
+from trainer.topology.engine import compute_betti_per_radius
+from trainer.topology.reference import ripser_betti, ripser_betti_raw
 
 
 def _clouds() -> list[tuple[str, np.ndarray]]:

@@ -9,15 +9,15 @@ from numpy.typing import NDArray
 
 from tests.trainer.test_topology_edges import _check_layout, _edge_sets
 from trainer.errors import ConfigError, DataError
-from trainer.topology import compute_betti
-from trainer.topology.edges import as_points, build_edges
-from trainer.topology.reference import ripser_betti
-from trainer.topology.synthetic import (
+from trainer.testing.surfaces import (
     box_with_holes_mesh,
     mesh_cloud,
     partial_view,
     torus_cloud,
 )
+from trainer.topology import compute_betti
+from trainer.topology.edges import as_points, build_edges
+from trainer.topology.reference import ripser_betti
 from trainer.topology.views import (
     ViewEdges,
     prepare_view,

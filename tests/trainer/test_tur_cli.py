@@ -12,7 +12,7 @@ from click.testing import CliRunner
 from trainer.actions import ActionGrid
 from trainer.cli import main
 from trainer.errors import ConfigError
-from trainer.tur.synthetic import PinholeCamera, SyntheticRig, block_with_hole, write_session
+from trainer.testing.rig import PinholeCamera, SyntheticRig, block_with_hole, write_session
 from trainer.views.store import ViewStore
 from trainer.views.tur_stage import parse_view
 

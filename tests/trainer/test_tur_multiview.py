@@ -9,6 +9,7 @@ import pytest
 
 from trainer.actions import ActionGrid
 from trainer.errors import ConfigError
+from trainer.testing.rig import PinholeCamera, SyntheticRig, block_with_hole, simulate_views
 from trainer.tur.multiview import (
     MultiviewConfig,
     MultiviewReport,
@@ -18,7 +19,6 @@ from trainer.tur.multiview import (
     register_views,
 )
 from trainer.tur.registration import RegistrationConfig
-from trainer.tur.synthetic import PinholeCamera, SyntheticRig, block_with_hole, simulate_views
 from trainer.tur.transform import invert, rotation_angle_deg, translation_m
 
 GRID = ActionGrid()

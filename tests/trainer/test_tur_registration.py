@@ -7,8 +7,8 @@ import pytest
 
 from trainer.actions import ActionGrid
 from trainer.errors import ConfigError
+from trainer.testing.rig import PinholeCamera, SyntheticRig, block_with_hole, pose_error, torus
 from trainer.tur.registration import PreparedCloud, RegistrationConfig, prepare, register
-from trainer.tur.synthetic import PinholeCamera, SyntheticRig, block_with_hole, pose_error, torus
 from trainer.tur.transform import (
     camera_position_object_m,
     rotation_angle_deg,

@@ -10,8 +10,8 @@ import pytest
 
 from trainer.actions import ActionGrid
 from trainer.errors import DataError
+from trainer.testing.rig import PinholeCamera, SyntheticRig, block_with_hole, write_session
 from trainer.tur.config import TurConfig
-from trainer.tur.synthetic import PinholeCamera, SyntheticRig, block_with_hole, write_session
 from trainer.tur.transform import apply, invert, rotation_angle_deg, translation_m
 from trainer.views.build import ViewStoreConfig, build_views, check_current
 from trainer.views.store import StaleViewStoreError, StoreSettings, ViewStore, default_store_dir

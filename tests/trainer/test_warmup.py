@@ -11,11 +11,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from trainer.testing.surfaces import torus_cloud
 from trainer.topology import compute_beta0, compute_betti
 from trainer.topology.edges import build_edges
 from trainer.topology.engine import compute_betti_per_radius
 from trainer.topology.grid import cell_coordinates
-from trainer.topology.synthetic import torus_cloud
 from trainer.topology.views import prepare_view, shared_origin, union_betti, view_betti
 from trainer.topology.warmup import (
     PARTS,

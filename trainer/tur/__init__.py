@@ -5,6 +5,7 @@ stage that ingests recordings and keeps the registered views is :mod:`trainer.vi
 * :mod:`trainer.tur.registration`: one ICP registration and its acceptance check;
 * :mod:`trainer.tur.multiview`: all views of an object into one frame (global/pairwise);
 * :mod:`trainer.tur.union`: concatenation and filters;
-* :mod:`trainer.tur.config`: the stage's typed configuration;
-* :mod:`trainer.tur.synthetic`: simulated views of a mesh, for tests and benchmarks.
+* :mod:`trainer.tur.config`: the typed configuration.
+
+Simulated views of a mesh for its tests and benchmarks: :mod:`trainer.testing.rig`.
 """

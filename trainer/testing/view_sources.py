@@ -21,7 +21,7 @@ from numpy.typing import NDArray
 from trainer.actions import ActionGrid
 from trainer.errors import DataError
 from trainer.hashtable.sources import ViewSource
-from trainer.topology.synthetic import box_with_holes_mesh, mesh_cloud, torus_cloud
+from trainer.testing.surfaces import box_with_holes_mesh, mesh_cloud, torus_cloud
 
 
 @dataclass(frozen=True)
