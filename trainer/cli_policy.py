@@ -435,21 +435,23 @@ def predict_cmd(*, model: Path | None, cloud: Path | None, yaw_ticks: float | No
 
 # ------------------------------------------------------------------------------ model files
 @click.command("info")
-@click.argument("model", type=click.Path(path_type=Path))
+@click.argument("model", type=click.Path(path_type=Path), required=False)
 @click.option("--json", "as_json", is_flag=True, help="Print the description as JSON.")
-def info_cmd(model: Path, as_json: bool) -> None:
+def info_cmd(model: Path | None, as_json: bool) -> None:
     """Describe a model file: a .npz tree model (its training config, data version,
-    validation figures and provenance) or a .pt paper-network checkpoint.
+    validation figures and provenance) or a .pt paper-network checkpoint. Without MODEL,
+    the shipped model (the one predict and explore use without --model).
 
     \b
     Examples:
-      nbv-train info trainer/pretrained/default.npz
+      nbv-train info
       nbv-train info model.pt --json
     """
     from trainer.pretrained.info import model_info
+    from trainer.pretrained.shipped import require_shipped_model
 
     with _user_errors():
-        info = model_info(model)
+        info = model_info(model if model is not None else require_shipped_model())
     if as_json:
         click.echo(info.to_json())
         return

@@ -361,6 +361,7 @@ def test_info_shows_the_metadata_of_both_kinds(sample_grid: ActionGrid, tmp_path
     assert doc["training"]["families"] == {"a": "cup", "b": "cup", "c": "torus"}
     assert [m["weighting"] for m in doc["members"]] == ["spread", "none"]
 
+
     from trainer.policy.config import TrainConfig
     from trainer.policy.train import train
     from trainer.testing.tables import synthetic_tables
@@ -463,3 +464,15 @@ def test_tree_ensemble_is_a_plain_dataclass() -> None:
                      np.ones(1, bool), np.array([2.0]))
     t.validate()
     assert t.max_depth == 0 and np.allclose(t.predict(np.zeros((4, 1))), 2.5)
+
+
+def test_info_without_a_model_describes_the_shipped_one(
+        sample_grid: ActionGrid, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    path = export(ensemble(sample_grid), tmp_path / "shipped.npz")
+    monkeypatch.setenv("NBV_DEFAULT_MODEL", str(path))
+    res = CliRunner().invoke(main, ["info"])
+    assert res.exit_code == 0, res.output
+    assert str(path) in res.output and "training objects: a, b, c" in res.output
+    monkeypatch.setenv("NBV_DEFAULT_MODEL", str(tmp_path / "absent.npz"))
+    res = CliRunner().invoke(main, ["info"])
+    assert res.exit_code == 2 and "absent.npz, which does not exist" in res.output
