@@ -7,7 +7,7 @@ import pytest
 
 from trainer.actions import ActionGrid
 from trainer.benchmark.methods import BestFixedMethod, LookupMethod, PoseTable
-from trainer.benchmark.single import ORACLE, RANDOM, score_table
+from trainer.benchmark.single import ORACLE, RANDOM, ScoreTable, score_table
 from trainer.benchmark.split import (
     DEV_FOLDS,
     TEST_FAMILIES,
@@ -148,16 +148,21 @@ def test_best_fixed_ranks_actions_never_seen_in_training_last() -> None:
         np.testing.assert_array_equal(chosen, [1, 2, 0])
 
 
-def test_score_table_reference_values() -> None:
+def _small_table(privileged: tuple[str, ...] = ()) -> ScoreTable:
+    """Three states on a 2 x 2 grid, a perfect method (the reference) and a worst one."""
     grid = ActionGrid(2, 2)
     r = np.array([[np.nan, 1.0, 3.0, 2.0],
                   [4.0, np.nan, 0.0, 2.0],
                   [1.0, 1.0, np.nan, 1.0]])
     st = _states(r, np.array([0, 1, 2]), np.array([0, 1, 2]))
     best = np.where(st.mask, st.rewards, -np.inf)
-    t = score_table("t", st, {"perfect": best, "worst": -np.nan_to_num(r, nan=-99)},
-                    {"o0": "a", "o1": "a", "o2": "b"}, angle_matrix_deg(grid),
-                    reference="perfect", n_boot=200)
+    return score_table("t", st, {"perfect": best, "worst": -np.nan_to_num(r, nan=-99)},
+                       {"o0": "a", "o1": "a", "o2": "b"}, angle_matrix_deg(grid),
+                       reference="perfect", privileged=list(privileged), n_boot=200)
+
+
+def test_score_table_reference_values() -> None:
+    t = _small_table()
     assert t.method(RANDOM).score.estimate == pytest.approx(0.0)
     assert t.method(ORACLE).score.estimate == pytest.approx(1.0)
     assert t.method("perfect").score.estimate == pytest.approx(1.0)
@@ -174,15 +179,7 @@ def test_score_table_reference_values() -> None:
 def test_score_markdown_shows_the_table_it_renders() -> None:
     from trainer.benchmark.report import score_markdown
 
-    grid = ActionGrid(2, 2)
-    r = np.array([[np.nan, 1.0, 3.0, 2.0],
-                  [4.0, np.nan, 0.0, 2.0],
-                  [1.0, 1.0, np.nan, 1.0]])
-    st = _states(r, np.array([0, 1, 2]), np.array([0, 1, 2]))
-    best = np.where(st.mask, st.rewards, -np.inf)
-    t = score_table("t", st, {"perfect": best, "worst": -np.nan_to_num(r, nan=-99)},
-                    {"o0": "a", "o1": "a", "o2": "b"}, angle_matrix_deg(grid),
-                    reference="perfect", privileged=["worst"], n_boot=200)
+    t = _small_table(privileged=("worst",))
     lines = score_markdown(t)
     assert lines[0].startswith("3 states of 3 objects")
     assert "`perfect` minus the method" in lines[0]
