@@ -343,3 +343,19 @@ def test_a_torn_last_step_line_is_dropped_and_rewritten(tmp_path: Path) -> None:
     (tmp_path / "steps.jsonl").write_text('garbage\n{"step": 0}\n')
     with pytest.raises(DataError, match="line 1"):
         read_steps(tmp_path)
+
+
+def test_a_server_that_refuses_to_start_is_reported_with_its_last_words(tmp_path: Path) -> None:
+    from trainer.explore.client import RigConnectionError
+
+    sock_dir = Path(tempfile.mkdtemp(prefix="nbv-test-"))
+    try:
+        server = SimServer("no_such_object", tmp_path / "rec", sock_dir / "rig.sock",
+                           log_path=tmp_path / "server.log")
+        with pytest.raises(RigConnectionError) as err:
+            server.start()
+    finally:
+        shutil.rmtree(sock_dir, ignore_errors=True)
+    text = str(err.value)
+    assert "exited with code 2 before listening" in text and "server.log" in text
+    assert "its last words:" in text and "no_such_object" in text

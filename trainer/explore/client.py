@@ -240,6 +240,18 @@ def _capture_command() -> list[str]:
     return [sys.executable, "-m", "daemon.cli"]
 
 
+def _last_line(path: Path | None) -> str:
+    """The last non-empty line of a log (e.g. the server's refusal naming a missing
+    extra), or ""."""
+    if path is None:
+        return ""
+    try:
+        lines = path.read_text(encoding="utf-8", errors="replace").splitlines()
+    except OSError:
+        return ""
+    return next((ln.strip() for ln in reversed(lines) if ln.strip()), "")[:300]
+
+
 class SimServer:
     """``nbv-capture serve --sim`` in a subprocess, for ``explore --sim`` and tests."""
 
@@ -276,8 +288,10 @@ class SimServer:
             code = self.proc.poll()
             if code is not None:
                 where = f"; see {self.log_path}" if self.log_path else ""
+                said = _last_line(self.log_path)
                 raise RigConnectionError(f"the emulated rig server exited with code {code} "
-                                         f"before listening{where}")
+                                         f"before listening{where}"
+                                         + (f" (its last words: {said})" if said else ""))
             if self.socket_path.exists():
                 try:
                     with RigClient(self.url, timeout_s=5.0, busy_wait_s=0.0):
