@@ -48,6 +48,7 @@ DEFAULT_HOST = "127.0.0.1"
 STATUS_TOPIC = "/topo_nbv/status"
 STATUS_SCHEMA: dict[str, Any] = {"title": "topo_nbv/DaemonStatus", "type": "object"}
 QUEUE_DEPTH = 2  # captures waiting for the publisher thread; older ones are dropped
+CLOSE_LINGER_S = 0.5  # on close, with a viewer: time for the server to send what it holds
 DEFAULT_BACKLOG = 32  # messages buffered per viewer by the server (about 5 captures)
 MAX_CONSECUTIVE_FAILURES = 20
 SDK_REQUIREMENT = "foxglove-sdk>=0.30,<0.31"
@@ -212,12 +213,24 @@ class LivePublisher:
             self._thread.join(timeout=5.0)
             if self._thread.is_alive():
                 log.warning("event=live_view_close_timeout (publisher thread still busy)")
+            elif self._watched():
+                # the server sends on its own threads and stopping it drops what a viewer
+                # has not received yet: the last captures and the final status are worth
+                # a moment at the end of a session
+                time.sleep(CLOSE_LINGER_S)
         self._stop_server()
         s = self.stats
         if self._thread is not None:
             log.info("event=live_view_closed submitted=%d published=%d unwatched=%d "
                      "dropped=%d failed=%d", s.submitted, s.published, s.unwatched, s.dropped,
                      s.failed)
+
+    def _watched(self) -> bool:
+        channels = [*self._channels.values(), self._status_channel]
+        try:
+            return any(ch is not None and ch.has_sinks() for ch in channels)
+        except Exception:  # pragma: no cover - defensive: closing must not fail
+            return False
 
     def _stop_server(self) -> None:
         server, self._server = self._server, None
