@@ -1,27 +1,27 @@
 """One daemon per rig and per session: advisory ``flock`` locks that name their holder.
 
 Each lock is a small file holding the holder's PID and command line, locked with
-``flock(LOCK_EX | LOCK_NB)``. The kernel drops the lock when the holder dies (even by
-SIGKILL), so there are no stale locks to clean up. A serial device can additionally be
-flocked itself (the same advisory lock pyserial's ``exclusive=True`` takes), so two
-daemons configured with different lock directories still cannot share a port.
+``flock(LOCK_EX | LOCK_NB)`` (:mod:`recordings.locking`, the project's one lock helper,
+whose errors this module turns into the daemon's). The kernel drops the lock when the
+holder dies (even by SIGKILL), so there are no stale locks to clean up. A serial device
+can additionally be flocked itself (the same advisory lock pyserial's ``exclusive=True``
+takes), so two daemons configured with different lock directories still cannot share a
+port.
 
 A second instance gets :class:`LockHeldError` whose message names the holder's PID.
 """
 
 from __future__ import annotations
 
-import contextlib
 import fcntl
 import os
 import re
-import sys
-import time
 from collections.abc import Iterable
 from pathlib import Path
 from types import TracebackType
 
 from daemon.errors import DaemonError
+from recordings import locking
 
 
 class LockHeldError(DaemonError):
@@ -48,96 +48,21 @@ def port_lock_name(port: str) -> str:
     return "rig-" + re.sub(r"[^A-Za-z0-9._-]+", "_", port.strip("/")) + ".lock"
 
 
-def _read_holder(path: Path) -> tuple[int | None, str]:
-    """PID and command line written by the holder (retried briefly: it writes after locking)."""
-    for _ in range(20):
-        try:
-            text = path.read_text(encoding="utf-8", errors="replace")
-        except OSError:
-            text = ""
-        first, _, rest = text.partition("\n")
-        if first.strip().isdigit():
-            return int(first.strip()), rest.strip()
-        time.sleep(0.01)
-    return _holder_from_proc_locks(path), ""
-
-
-def _holder_from_proc_locks(path: Path) -> int | None:
-    """PID holding a flock on ``path`` according to /proc/locks (Linux), if visible."""
-    try:
-        st = path.stat()
-        lines = Path("/proc/locks").read_text().splitlines()
-    except OSError:
-        return None
-    want = (os.major(st.st_dev), os.minor(st.st_dev), st.st_ino)
-    for line in lines:
-        parts = line.split()
-        # "1: FLOCK  ADVISORY  WRITE 1234 00:1a:5678 0 EOF"
-        if len(parts) < 6 or parts[1] != "FLOCK":
-            continue
-        try:
-            pid = int(parts[4])
-            major_s, minor_s, ino_s = parts[5].split(":")
-            key = (int(major_s, 16), int(minor_s, 16), int(ino_s))
-        except ValueError:
-            continue
-        if key == want:
-            return pid
-    return None
-
-
-class FileLock:
-    """An exclusive, non-blocking flock on a lock file that records the holder's PID."""
-
-    def __init__(self, path: Path, what: str) -> None:
-        self.path = Path(path)
-        self.what = what
-        self._fd: int | None = None
-
-    @property
-    def held(self) -> bool:
-        return self._fd is not None
+class FileLock(locking.FileLock):
+    """:class:`recordings.locking.FileLock` (an exclusive, non-blocking flock on a lock
+    file that records the holder's PID) raising the daemon's errors."""
 
     def acquire(self) -> None:
-        if self._fd is not None:
-            return
         try:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
-        except OSError as exc:
-            raise LockError(f"cannot open lock file {self.path} for {self.what}: {exc}") from exc
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            os.close(fd)
-            pid, cmd = _read_holder(self.path)
-            raise LockHeldError(self.what, self.path, pid, cmd) from None
-        except OSError as exc:
-            os.close(fd)
-            raise LockError(f"cannot lock {self.path} for {self.what}: {exc}") from exc
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, f"{os.getpid()}\n{' '.join(sys.argv)}\n".encode(), 0)
-        self._fd = fd
-
-    def release(self) -> None:
-        if self._fd is None:
-            return
-        fd, self._fd = self._fd, None
-        with contextlib.suppress(OSError):
-            os.ftruncate(fd, 0)
-        os.close(fd)  # closing drops the flock
+            super().acquire()
+        except locking.LockHeldError as exc:
+            raise LockHeldError(exc.what, exc.path, exc.holder_pid, exc.holder_cmd) from None
+        except locking.LockError as exc:
+            raise LockError(str(exc)) from exc
 
     def __enter__(self) -> FileLock:
         self.acquire()
         return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.release()
 
 
 class DeviceLock:
@@ -158,7 +83,7 @@ class DeviceLock:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             os.close(fd)
-            pid = _holder_from_proc_locks(Path(self.device))
+            pid = locking.holder_from_proc_locks(Path(self.device))
             raise LockHeldError(f"serial port {self.device}", Path(self.device), pid, "") from None
         except OSError as exc:
             os.close(fd)
@@ -202,12 +127,6 @@ class LockSet:
         tb: TracebackType | None,
     ) -> None:
         self.release()
-
-
-def session_lock(lock_dir: Path, object_name: str, session_id: str) -> FileLock:
-    """Lock of one capture session (one writer per session directory)."""
-    name = re.sub(r"[^A-Za-z0-9._-]+", "_", f"session-{object_name}-{session_id}") + ".lock"
-    return FileLock(Path(lock_dir) / name, f"capture session {object_name}/{session_id}")
 
 
 def rig_lock(lock_dir: Path, port: str) -> LockSet:

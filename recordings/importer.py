@@ -33,9 +33,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import fcntl
 import logging
-import os
 import re
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -46,6 +44,7 @@ from numpy.typing import NDArray
 
 from recordings.errors import InvalidCaptureError, RecordingError
 from recordings.layout import is_valid_name, list_segments, session_dir, session_lock_path
+from recordings.locking import FileLock, LockHeldError
 from recordings.metadata import FORMAT_VERSION
 from recordings.pcd import PcdError, read_pcd
 from recordings.reader import open_session
@@ -330,20 +329,19 @@ def _existing(session: Path, frame: str) -> _Existing:
 
 @contextlib.contextmanager
 def _session_lock(session: Path) -> Iterator[None]:
-    """An exclusive flock on ``OBJECT/.SESSION.lock`` (the capture daemon's session lock
-    file), so two imports (or an import and a capture) never write one session."""
-    session.parent.mkdir(parents=True, exist_ok=True)
-    path = session_lock_path(session)
-    fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+    """The session's writer lock (:func:`recordings.layout.session_lock_path`, the capture
+    daemon's too), so two imports (or an import and a capture) never write one session."""
+    lock = FileLock(session_lock_path(session), f"session {session}")
     try:
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            raise ReleaseImportError(f"{session}: another process is writing this session "
-                                     f"(its lock {path} is held)") from None
+        lock.acquire()
+    except LockHeldError as exc:
+        who = f"PID {exc.holder_pid}" if exc.holder_pid is not None else "its lock"
+        raise ReleaseImportError(f"{session}: another process is writing this session "
+                                 f"({who} holds its lock {exc.path})") from None
+    try:
         yield
     finally:
-        os.close(fd)
+        lock.release()
 
 
 # --------------------------------------------------------------------------- import

@@ -197,10 +197,10 @@ def test_unwritable_default_view_store_is_a_message(tmp_path: Path) -> None:
     code, out = invoke("views", "build", "--recordings", str(rec))
     assert code == 2 and "cannot write the view store" in out and "--store" in out, out
     assert "Traceback" not in out
-    from trainer.views.store import _open_lock
+    from trainer.views.store import locked
 
-    with pytest.raises(StoreError) as err:
-        _open_lock(rec / ".viewstore")
+    with pytest.raises(StoreError) as err, locked(rec / ".viewstore"):
+        pass
     assert err.value.path == rec / ".viewstore"
 
 

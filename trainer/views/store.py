@@ -15,7 +15,6 @@ Layout of a store directory::
 from __future__ import annotations
 
 import contextlib
-import fcntl
 import hashlib
 import json
 import logging
@@ -23,11 +22,12 @@ import os
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from recordings.locking import FileLock, LockError
 from recordings.rig import RigGeometry
 from trainer.actions import ActionGrid
 from trainer.errors import ConfigError, DataError, StoreError
@@ -368,23 +368,21 @@ def atomic_write(path: Path, write: Any) -> None:
             tmp.unlink()
 
 
-def _open_lock(store: Path) -> IO[str]:
-    try:
-        store.mkdir(parents=True, exist_ok=True)
-        return (store / ".lock").open("a")
-    except OSError as exc:
-        raise StoreError(store, f"cannot write the view store {store}: "
-                         f"{exc.strerror or exc} (give --store a writable directory)") from exc
-
-
 @contextlib.contextmanager
 def locked(store: Path) -> Iterator[None]:
-    with _open_lock(store) as f:
-        fcntl.flock(f, fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(f, fcntl.LOCK_UN)
+    """Hold the store's writer lock (``.lock``; blocking: one build at a time).
+    :class:`StoreError` naming the store when it cannot be created or locked."""
+    lock = FileLock(store / ".lock", f"the view store {store}", blocking=True)
+    try:
+        lock.acquire()
+    except LockError as exc:
+        why = exc.__cause__.strerror if isinstance(exc.__cause__, OSError) else None
+        raise StoreError(store, f"cannot write the view store {store}: {why or exc} "
+                                "(give --store a writable directory)") from exc
+    try:
+        yield
+    finally:
+        lock.release()
 
 
 def read_index(store: Path) -> dict[str, Any]:
