@@ -10,17 +10,14 @@ from __future__ import annotations
 import contextlib
 from collections.abc import Iterator
 
-import click
-
 from daemon.errors import ConfigError, DaemonError
+from recordings.cliutil import EXIT_BAD_INPUT, BadInput, cli_errors
 
-EXIT_CONFIG = 2
+EXIT_CONFIG = EXIT_BAD_INPUT  # 2: restarting will not help
 
 
-class ConfigClickError(click.ClickException):
+class ConfigClickError(BadInput):
     """A configuration problem (exit code 2: restarting will not help)."""
-
-    exit_code = EXIT_CONFIG
 
 
 def device_absent(exc: BaseException) -> bool:
@@ -40,23 +37,18 @@ def device_absent(exc: BaseException) -> bool:
     return False
 
 
+def is_config_problem(exc: BaseException) -> bool:
+    """Exit 2: a bad configuration value, or a device that is not there at all."""
+    return isinstance(exc, ConfigError) or device_absent(exc)
+
+
 @contextlib.contextmanager
 def exit_codes() -> Iterator[None]:
     """Turn the daemon's and the recordings' errors into click exceptions with the exit
-    code they deserve (a click exception passes through)."""
+    code they deserve (:func:`recordings.cliutil.cli_errors`, the CLIs' one wrapper; a
+    click exception passes through; an OS error, e.g. a read-only session directory met
+    by the resume repair, is a run-time failure naming the path)."""
     from recordings.errors import RecordingError
 
-    try:
+    with cli_errors((DaemonError, RecordingError), is_config_problem):
         yield
-    except click.ClickException:
-        raise
-    except ConfigError as exc:
-        raise ConfigClickError(str(exc)) from exc
-    except (DaemonError, RecordingError) as exc:
-        if device_absent(exc):
-            raise ConfigClickError(str(exc)) from exc
-        raise click.ClickException(str(exc)) from exc
-    except OSError as exc:  # e.g. a read-only session directory met by the resume repair
-        where = f" ({exc.filename})" if exc.filename else ""
-        raise click.ClickException(f"file system error{where}: {exc.strerror or exc}") \
-            from exc
