@@ -125,8 +125,11 @@ def test_sync_write_moves_both_and_sync_read_sees_it(
     emu: EmulatorProcess, sdk: tuple[WaitingPortHandler, PacketHandler]
 ) -> None:
     port, ph = sdk
+    # a slow profile (1 unit = 0.229 rpm: the 1000-tick move lasts about 0.3 s at the
+    # emulator's 200x), so that the read after the write sees the motion even on a
+    # loaded machine (at 100 units it lasted about 3 ms)
     for motor_id in (1, 2):
-        assert ph.write4ByteTxRx(port, motor_id, A["Profile Velocity"], 100) == (COMM_SUCCESS, 0)
+        assert ph.write4ByteTxRx(port, motor_id, A["Profile Velocity"], 1) == (COMM_SUCCESS, 0)
         assert ph.write1ByteTxRx(port, motor_id, A["Torque Enable"], 1) == (COMM_SUCCESS, 0)
     writer = GroupSyncWrite(port, ph, A["Goal Position"], 4)
     writer.addParam(2, list((2000).to_bytes(4, "little")))
@@ -145,6 +148,8 @@ def test_sync_write_moves_both_and_sync_read_sees_it(
     assert abs(reader.getData(2, A["Present Position"], 4) - 2000) <= 2
     assert abs(reader.getData(1, A["Present Position"], 4) - 2500) <= 2
     assert emu.positions() == {2: 2000, 1: 2500}
+    for motor_id in (1, 2):  # the module's emulator is shared: the usual profile back
+        assert ph.write4ByteTxRx(port, motor_id, A["Profile Velocity"], 100) == (COMM_SUCCESS, 0)
 
 
 def test_bulk_read(sdk: tuple[WaitingPortHandler, PacketHandler]) -> None:
