@@ -60,10 +60,6 @@ class FileLock(locking.FileLock):
         except locking.LockError as exc:
             raise LockError(str(exc)) from exc
 
-    def __enter__(self) -> FileLock:
-        self.acquire()
-        return self
-
 
 class DeviceLock:
     """An exclusive flock on a serial device node itself (no-op if the node is absent)."""

@@ -17,6 +17,7 @@ import sys
 import time
 from pathlib import Path
 from types import TracebackType
+from typing import Self
 
 from recordings.errors import RecordingError
 
@@ -120,7 +121,7 @@ class FileLock:
             os.ftruncate(fd, 0)
         os.close(fd)  # closing drops the flock
 
-    def __enter__(self) -> FileLock:
+    def __enter__(self) -> Self:
         self.acquire()
         return self
 

@@ -15,7 +15,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 from trainer.actions import ActionGrid
-from trainer.policy.config import BASELINE_NAMES  # noqa: F401  (re-exported)
 from trainer.policy.dataset import StateSet
 from trainer.policy.geometry import new_surface_matrix
 

@@ -29,12 +29,11 @@ from trainer.policy.baselines import (
     RandomBaseline,
 )
 from trainer.policy.checkpoint import Checkpoint
-from trainer.policy.config import EvalConfig
+from trainer.policy.config import SPLIT_DESCRIPTIONS, EvalConfig
 from trainer.policy.dataset import StateSet, build_states, encode_states, load_tables
 from trainer.policy.geometry import angle_matrix_deg, coverage_gain_matrix
 from trainer.policy.metrics import MethodMetrics, choose, compute_metrics
 from trainer.policy.results import (
-    SPLIT_DESCRIPTIONS,
     EvalReport,
     HeatmapSample,
     PaperReference,

@@ -8,7 +8,6 @@ import math
 from dataclasses import asdict, dataclass
 from typing import TYPE_CHECKING, Any
 
-from trainer.policy.config import SPLIT_DESCRIPTIONS, SPLITS  # noqa: F401  (re-exported)
 from trainer.policy.metrics import MethodMetrics
 
 if TYPE_CHECKING:
